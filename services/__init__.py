@@ -1,0 +1,1 @@
+"""wayguide services: capture, odometry, obstacles, crossroad, voice."""

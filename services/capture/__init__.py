@@ -1,0 +1,1 @@
+"""wayguide capture service."""

@@ -1,0 +1,5 @@
+import sys
+
+from services.capture.node import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""wayguide crossroad service."""

@@ -1,0 +1,5 @@
+import sys
+
+from services.crossroad.node import main
+
+sys.exit(main())

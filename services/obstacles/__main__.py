@@ -1,0 +1,5 @@
+import sys
+
+from services.obstacles.node import main
+
+sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from services.odometry.node import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""wayguide voice service."""

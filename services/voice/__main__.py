@@ -1,0 +1,5 @@
+import sys
+
+from services.voice.node import main
+
+sys.exit(main())

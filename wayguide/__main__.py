@@ -1,0 +1,5 @@
+import sys
+
+from wayguide.cli import main
+
+sys.exit(main())
