@@ -1,0 +1,256 @@
+"""Recordings: MCAP files of raw bus payloads, one channel per key expression.
+
+MCAP so recordings open in Foxglove and the other robotics tools (channels, time index,
+metadata); payloads are our msgpack bytes, stored byte for byte (message encoding
+``msgpack``, schema name = our schema name). Replay reads them back in log-time order.
+
+A truncated or damaged file is read up to the damage: the error is logged with how many
+messages were recovered, and replay goes on with what it has (nothing already read is lost).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator
+
+from mcap.reader import NonSeekingReader
+from mcap.writer import CompressionType, Writer
+
+from schemas.base import peek_schema
+from schemas.keys import topic_for_key
+from wayguide.errors import RecordingError, SchemaError
+
+log = logging.getLogger(__name__)
+
+MESSAGE_ENCODING = "msgpack"
+#: LZ4 chunks: several times faster than zstd on raw frames, still halves depth payloads.
+CHUNK_COMPRESSION = CompressionType.LZ4
+#: 4 MiB chunks: a few frames each, so a truncated file loses at most a few frames.
+CHUNK_SIZE_BYTES = 4 * 1024 * 1024
+PROFILE = "wayguide"
+
+
+@dataclass
+class Recorded:
+    key: str
+    log_time_ns: int
+    payload: bytes
+
+
+class RecordingWriter:
+    """Append raw payloads by key. Thread-safe; ``close`` flushes the summary."""
+
+    def __init__(self, path: str | os.PathLike, metadata: dict[str, str] | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._fh = open(self.path, "wb")
+        except OSError as exc:
+            raise RecordingError(f"recording {self.path}: cannot write ({exc})") from None
+        self._writer = Writer(self._fh, chunk_size=CHUNK_SIZE_BYTES, compression=CHUNK_COMPRESSION)
+        self._writer.start(profile=PROFILE, library="wayguide")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self.count = 0
+        self._closed = False
+        if metadata:
+            self._writer.add_metadata("wayguide", {k: str(v) for k, v in metadata.items()})
+
+    def _channel(self, key: str, schema_name: str) -> int:
+        channel = self._channels.get(key)
+        if channel is None:
+            schema_id = self._schemas.get(schema_name)
+            if schema_id is None:
+                schema_id = self._writer.register_schema(name=schema_name, encoding="", data=b"")
+                self._schemas[schema_name] = schema_id
+            channel = self._writer.register_channel(topic=key, message_encoding=MESSAGE_ENCODING, schema_id=schema_id)
+            self._channels[key] = channel
+        return channel
+
+    def write(self, key: str, payload: bytes, log_time_ns: int | None = None) -> None:
+        try:
+            schema_name = topic_for_key(key).schema.SCHEMA
+        except SchemaError:
+            schema_name = peek_schema(payload)[0] or "unknown"
+        t = time.time_ns() if log_time_ns is None else int(log_time_ns)
+        with self._lock:
+            if self._closed:
+                return
+            channel = self._channel(key, schema_name)
+            self._writer.add_message(channel_id=channel, log_time=t, data=bytes(payload), publish_time=t,
+                                     sequence=self.count)
+            self.count += 1
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.finish()
+            self._fh.close()
+        log.info("recording %s: %d messages written", self.path, self.count)
+
+    def __enter__(self) -> "RecordingWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_recording(path: str | os.PathLike, on_error: Callable[[str], None] | None = None) -> Iterator[Recorded]:
+    """Yield messages in file order (the order they were recorded).
+
+    A damaged tail ends the iteration after logging how many messages were recovered; pass
+    ``on_error`` to learn of it programmatically.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"recording: expected an existing MCAP file, got {str(p)!r}")
+    count = 0
+    with open(p, "rb") as fh:
+        reader = NonSeekingReader(fh, validate_crcs=True)
+        try:
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                count += 1
+                yield Recorded(channel.topic, message.log_time, bytes(message.data))
+        except Exception as exc:  # mcap raises several types (EndOfFile, InvalidMagic, CRC errors)
+            text = f"recording {p} is truncated or damaged after {count} messages: {type(exc).__name__}: {exc}"
+            log.error(text)
+            if on_error is not None:
+                on_error(text)
+            if count == 0:
+                raise RecordingError(text) from None
+
+
+def read_metadata(path: str | os.PathLike) -> dict[str, str]:
+    out: dict[str, str] = {}
+    with open(path, "rb") as fh:
+        try:
+            for record in NonSeekingReader(fh).iter_metadata():
+                out.update(dict(record.metadata))
+        except Exception as exc:  # damaged file: metadata is optional
+            log.warning("recording %s: metadata unreadable (%s)", path, exc)
+    return out
+
+
+def replay(
+    path: str | os.PathLike,
+    put: Callable[[str, bytes], None],
+    speed: float = 1.0,
+    stop: threading.Event | None = None,
+    keys: Callable[[str], bool] | None = None,
+    on_error: Callable[[str], None] | None = None,
+) -> int:
+    """Put every message of a recording, in order. ``speed`` 1 = recorded timing, 0 = as fast as possible."""
+    sent = 0
+    t0_log = None
+    t0_wall = time.monotonic()
+    for rec in read_recording(path, on_error=on_error):
+        if stop is not None and stop.is_set():
+            break
+        if keys is not None and not keys(rec.key):
+            continue
+        if speed > 0:
+            if t0_log is None:
+                t0_log = rec.log_time_ns
+            due = t0_wall + (rec.log_time_ns - t0_log) / 1e9 / speed
+            delay = due - time.monotonic()
+            if delay > 0:
+                if stop is not None:
+                    if stop.wait(delay):
+                        break
+                else:
+                    time.sleep(delay)
+        put(rec.key, rec.payload)
+        sent += 1
+    return sent
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI: wayguide record / wayguide replay
+# ---------------------------------------------------------------------------------------------
+
+
+def main_record(argv: list[str] | None = None) -> int:
+    from wayguide.bus import ZenohBus, add_bus_arguments, bus_config_from_args
+    from wayguide.config import effective_path_for, write_effective
+    from wayguide.logs import setup_logging
+    from wayguide.node import StopFlag, entry_point
+
+    @entry_point
+    def run(argv):
+        parser = argparse.ArgumentParser(prog="wayguide record", description="record bus topics to MCAP")
+        parser.add_argument("output", help="MCAP file to write")
+        parser.add_argument("--topic", action="append", default=None,
+                            help="topic suffix or key expression to record (repeatable; default: everything of the device)")
+        parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: until signal)")
+        parser.add_argument("--count", type=int, default=0, help="stop after this many messages (0: no limit)")
+        add_bus_arguments(parser)
+        args = parser.parse_args(argv)
+        setup_logging()
+        cfg = bus_config_from_args(args)
+        stop = StopFlag()
+        stop.install()
+        bus = ZenohBus(cfg)
+        exprs = [t if t.startswith("wayguide/") else f"wayguide/{cfg.device}/{t}" for t in (args.topic or ["**"])]
+        writer = RecordingWriter(args.output, {"device": cfg.device, "topics": json.dumps(exprs)})
+        write_effective(effective_path_for(args.output), {"bus": cfg, "record": vars(args)})
+
+        def on_raw(key: str, payload: bytes) -> None:
+            if key.endswith("/alive"):
+                return
+            writer.write(key, payload)
+            if args.count and writer.count >= args.count:
+                stop.set()
+
+        for e in exprs:
+            bus.subscribe_raw(e, on_raw)
+        deadline = time.monotonic() + args.duration if args.duration > 0 else None
+        try:
+            while not stop.wait(0.1):
+                if deadline and time.monotonic() >= deadline:
+                    break
+        finally:
+            bus.close()
+            writer.close()
+        print(f"recorded {writer.count} messages to {args.output}")
+        return 0
+
+    return run(argv)
+
+
+def main_replay(argv: list[str] | None = None) -> int:
+    from wayguide.bus import ZenohBus, add_bus_arguments, bus_config_from_args
+    from wayguide.logs import setup_logging
+    from wayguide.node import StopFlag, entry_point
+
+    @entry_point
+    def run(argv):
+        parser = argparse.ArgumentParser(prog="wayguide replay", description="play an MCAP recording onto the bus")
+        parser.add_argument("recording")
+        parser.add_argument("--speed", type=float, default=1.0, help="1 = recorded timing, 0 = as fast as possible")
+        parser.add_argument("--wait-s", type=float, default=1.0, help="wait this long for subscribers before sending")
+        add_bus_arguments(parser)
+        args = parser.parse_args(argv)
+        setup_logging()
+        cfg = bus_config_from_args(args)
+        stop = StopFlag()
+        stop.install()
+        bus = ZenohBus(cfg)
+        try:
+            stop.wait(args.wait_s)
+            n = replay(args.recording, bus.put_raw, speed=args.speed, stop=stop.event)
+        finally:
+            bus.close()
+        print(f"replayed {n} messages from {args.recording}")
+        return 0
+
+    return run(argv)
