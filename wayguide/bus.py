@@ -50,6 +50,7 @@ class BusConfig:
     multicast: bool = False
     zenoh_config: str = ""  # a zenoh JSON5 file; flags above are applied on top of it
     compress_images: bool = False  # JPEG colour / PNG depth, for links between hosts
+    loopback_port: int = DEFAULT_LOOPBACK_PORT  # rendezvous port of the no-flag default
 
     def validate(self) -> None:
         from wayguide.errors import ConfigError
@@ -224,13 +225,14 @@ class ZenohBus(BaseBus):
             if explicit:
                 return zenoh.open(self._build(config, config.listen, config.connect))
             # No flags: try to be the loopback rendezvous, else join the one that exists.
+            rendezvous = f"tcp/127.0.0.1:{config.loopback_port}"
             try:
-                session = zenoh.open(self._build(config, [DEFAULT_ENDPOINT], []))
-                log.info("bus: listening on %s (first on this host)", DEFAULT_ENDPOINT)
+                session = zenoh.open(self._build(config, [rendezvous], []))
+                log.info("bus: listening on %s (first on this host)", rendezvous)
                 return session
             except zenoh.ZError:
-                session = zenoh.open(self._build(config, ["tcp/127.0.0.1:0"], [DEFAULT_ENDPOINT]))
-                log.info("bus: joined %s", DEFAULT_ENDPOINT)
+                session = zenoh.open(self._build(config, ["tcp/127.0.0.1:0"], [rendezvous]))
+                log.info("bus: joined %s", rendezvous)
                 return session
         except zenoh.ZError as exc:
             raise BusError(f"could not open the zenoh session: {exc}") from None
