@@ -1,0 +1,280 @@
+"""The crossroad logic end to end, without I/O: detections in, decisions and speech out.
+
+The node (Zenoh) and the offline evaluation drive this same object, so the evaluation measures
+the code that runs on the device. Times are seconds on one clock (the frames' capture clock).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+from schemas.messages import SpeechRequest
+from services.crossroad.config import CrossroadConfig
+from services.crossroad.crossing import CrossingMonitor, CrossingStatus
+from services.crossroad.decision import (Decision, DecisionInputs, LostView, TrackView, decide,
+                                         occlusion_start_m)
+from services.crossroad.detector_model import reliable_range_m, size_profile
+from services.crossroad.lights import LightReading
+from services.crossroad.ranging import Intrinsics, RangeEstimate, estimate
+from services.crossroad.road import RoadRecognizer, RoadState
+from services.crossroad.speech import Speaker
+from services.crossroad.tracker import Tracker, TrackState
+
+log = logging.getLogger(__name__)
+
+#: A side camera counts as running while its frames are this fresh (s); a gap longer than
+#: WATCH_RESET_S restarts its watch time.
+SIDE_RUNNING_S = 1.0
+WATCH_RESET_S = 1.0
+#: Lost tracks kept for the decision (s).
+LOST_KEEP_S = 6.0
+
+
+@dataclass
+class StepOutput:
+    decision: str
+    reason: str
+    road: RoadState
+    wanted_camera: str
+    crossing_time_s: float
+    road_width_m: float
+    sight_needed_m: float
+    sight_available_m: float | None
+    clear_for_s: float | None = None
+    progress_m: float | None = None
+    heading_error_deg: float | None = None
+    blocking_track_id: int | None = None
+    speech: list[SpeechRequest] = field(default_factory=list)
+    crossing: CrossingStatus | None = None
+
+
+class CrossroadPipeline:
+    def __init__(self, cfg: CrossroadConfig, profile: dict, intrinsics: dict[str, Intrinsics] | None = None) -> None:
+        self.cfg = cfg
+        self.dcfg = cfg.decision()
+        self.rcfg = cfg.ranging_config()
+        self.profile_raw = profile
+        self.intr = {c: cfg.default_intrinsics(c) for c in ("front", "left", "right")}
+        self.intr.update(intrinsics or {})
+        self.front_tracker = Tracker(cfg.tracker, cfg.track_max_age_s, id_start=1)
+        self.side_trackers = {"left": Tracker(cfg.tracker, cfg.track_max_age_s, id_start=100001),
+                              "right": Tracker(cfg.tracker, cfg.track_max_age_s, id_start=200001)}
+        self.road = RoadRecognizer(cfg.road())
+        self.speaker = Speaker()
+        self.side_last: dict[str, float] = {}
+        self.side_watch_since: dict[str, float] = {}
+        self.side_estimates: dict[str, list[tuple[TrackState, RangeEstimate]]] = {"left": [], "right": []}
+        self.lost: dict[str, list[LostView]] = {"left": [], "right": []}
+        self.front_last: float | None = None
+        self.light: LightReading | None = None
+        self.light_t: float | None = None
+        self.detector_ok, self.detector_error = True, ""
+        self.pose: tuple[float, list[float], float | None] | None = None
+        self.monitor: CrossingMonitor | None = None
+        self.mode = "deciding"
+        self.arrived_at: float | None = None
+        self.clear_since: float | None = None
+        self.last_decision: str | None = None
+        self.wanted_camera = "none"
+        self._ranges: dict[str, float] = {}
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def set_intrinsics(self, camera: str, intr: Intrinsics) -> None:
+        if self.intr.get(camera) != intr:
+            self.intr[camera] = intr
+            self._ranges.pop(camera, None)
+
+    def reliable_range(self, camera: str) -> float:
+        r = self._ranges.get(camera)
+        if r is None:
+            intr = self.intr[camera]
+            tiled = self.cfg.tiling if camera != "front" else self.cfg.front_tiling
+            sp = size_profile(self.profile_raw, "tiled" if tiled else "letterbox", "car")
+            r = self._ranges[camera] = reliable_range_m(sp, intr.fy_px, intr.width, intr.height, tiled,
+                                                        self.cfg.reliable_car_height_m)
+        return r
+
+    def set_detector(self, ok: bool, error: str = "") -> None:
+        self.detector_ok, self.detector_error = ok, error
+
+    def on_front(self, t_s: float, detections: list, light: LightReading | None = None) -> list[TrackState]:
+        vehicles = [d for d in detections if d[0] != "traffic light"]
+        tracks = self.front_tracker.update(t_s, vehicles)
+        self.front_last = t_s
+        if self.mode == "deciding":
+            self.road.observe_front(t_s, tracks)
+        if light is not None and light.state != "unknown":
+            self.light, self.light_t = light, t_s
+        elif self.light_t is not None and t_s - self.light_t > 1.0:
+            self.light = None
+        return tracks
+
+    def on_side(self, camera: str, t_s: float, detections: list, depth_at=None) -> list[tuple[TrackState, RangeEstimate]]:
+        last = self.side_last.get(camera)
+        if last is None or t_s - last > WATCH_RESET_S:
+            self.side_watch_since[camera] = t_s
+            self.side_trackers[camera] = Tracker(self.cfg.tracker, self.cfg.track_max_age_s,
+                                                 id_start=100001 if camera == "left" else 200001)
+            self.lost[camera] = []
+        self.side_last[camera] = t_s
+        tr = self.side_trackers[camera]
+        tracks = tr.update(t_s, [d for d in detections if d[0] != "traffic light"])
+        intr = self.intr[camera]
+        est = [(t, estimate(t, intr, self.rcfg, t_s, camera, depth_at)) for t in tracks]
+        # Remember what we knew of approaching vehicles that just left the view.
+        prev = {t.track_id: e for t, e in self.side_estimates.get(camera, [])}
+        for t in tr.lost_tracks:
+            e = prev.get(t.track_id)
+            if t.confirmed and e is not None and e.approaching:
+                self.lost[camera].append(LostView(t.track_id, t.class_name, t_s, e))
+        self.lost[camera] = [lv for lv in self.lost[camera] if t_s - lv.lost_at_s < LOST_KEEP_S]
+        self.side_estimates[camera] = est
+        return est
+
+    def on_pose(self, t_s: float, position_m, heading_deg: float | None) -> None:
+        self.pose = (t_s, list(position_m), heading_deg)
+        x, z = float(position_m[0]), float(position_m[2])
+        if self.mode == "deciding":
+            self.road.anchor_pose(x, z, heading_deg or 0.0)
+            self.road.observe_pose(x, z, heading_deg or 0.0)
+        if self.monitor is not None:
+            self.monitor.update_pose(t_s, position_m, heading_deg)
+
+    def on_obstacles(self, hazards) -> None:
+        if self.monitor is not None:
+            self.monitor.update_obstacles(hazards)
+
+    # -- the decision -------------------------------------------------------------------------------
+    def side_enabled(self, now_s: float) -> str:
+        fresh = [c for c, t in self.side_last.items() if now_s - t <= SIDE_RUNNING_S]
+        if len(fresh) == 1:
+            return fresh[0]
+        if len(fresh) > 1:
+            return max(fresh, key=lambda c: self.side_last[c])
+        return "none"
+
+    def _inputs(self, now_s: float, road: RoadState, warm: bool) -> DecisionInputs:
+        cam = road.wanted_camera
+        est = self.side_estimates.get(cam, []) if cam in ("left", "right") else []
+        views = [TrackView(t.track_id, t.class_name, t.confirmed, e, t.box) for t, e in est]
+        tracker = self.side_trackers.get(cam)
+        births = 0.0
+        if tracker is not None:
+            births = tracker.births_since(now_s - 2.0) / 2.0
+        occ, occ_id = (None, None)
+        rng = 0.0
+        if cam in ("left", "right"):
+            rng = self.reliable_range(cam)
+            occ, occ_id = occlusion_start_m(views, cam, self.intr[cam], self.dcfg, self.dcfg.sight_needed_m())
+        return DecisionInputs(
+            now_s=now_s, road=road, side_camera_enabled=self.side_enabled(now_s),
+            side_last_frame_s=self.side_last.get(cam), side_watch_since_s=(-math.inf if warm else self.side_watch_since.get(cam)),
+            front_last_frame_s=self.front_last, detector_ok=self.detector_ok, detector_error=self.detector_error,
+            tracks=[v for v in views if v.confirmed or v.estimate.approaching],
+            lost=list(self.lost.get(cam, [])), births_last_s=births,
+            light=self.light, reliable_range_m=rng, occluded_from_m=occ, occluder_id=occ_id,
+            clear_since_s=(-math.inf if warm else self.clear_since))
+
+    def _class_of(self, camera: str, track_id: int | None) -> str | None:
+        if track_id is None:
+            return None
+        for t, _ in self.side_estimates.get(camera, []):
+            if t.track_id == track_id:
+                return t.class_name
+        for lv in self.lost.get(camera, []):
+            if lv.track_id == track_id:
+                return lv.class_name
+        return "car"
+
+    def step(self, now_s: float) -> StepOutput:
+        speech: list[SpeechRequest] = []
+        if self.mode == "arrived":
+            if now_s - (self.arrived_at or now_s) < self.cfg.arrived_hold_s:
+                road = self.road.state(now_s, hold=True)
+                return self._out("ARRIVED", "far side reached", road, now_s, speech)
+            self.mode, self.monitor = "deciding", None
+            self.road.sightings.clear()
+        if self.mode == "crossing":
+            return self._step_crossing(now_s, speech)
+        road = self.road.state(now_s)
+        if road.wanted_camera != self.wanted_camera:
+            self.wanted_camera = road.wanted_camera
+            if road.wanted_camera != "none" and self.cfg.speak:
+                r = self.speaker.on_road(now_s, road.wanted_camera)
+                if r:
+                    speech.append(r)
+        pre = decide(self._inputs(now_s, road, warm=True), self.dcfg)
+        if pre.decision == "CROSS":
+            if self.clear_since is None:
+                self.clear_since = now_s
+        else:
+            self.clear_since = None
+        d = decide(self._inputs(now_s, road, warm=False), self.dcfg)
+        if d.decision == "CROSS":
+            if self.monitor is None:
+                self.monitor = CrossingMonitor(self.dcfg.road_width_m, self.dcfg.walking_speed_mps, self.cfg.crossing())
+                if self.pose is not None:
+                    self.monitor.start(now_s, self.pose[1], self.pose[2])
+                else:
+                    self.monitor.start_t_s = now_s
+            elif self.monitor.phase == "crossing":
+                self.mode = "crossing"
+                return self._step_crossing(now_s, speech)
+        else:
+            self.monitor = None
+        if self.cfg.speak:
+            r = self.speaker.on_decision(now_s, d.decision, d.reason, road.wanted_camera, d.clear_for_s,
+                                         self._class_of(road.wanted_camera, d.blocking_track_id))
+            if r:
+                speech.append(r)
+        self.last_decision = d.decision
+        return self._out(d.decision, d.reason, road, now_s, speech, d)
+
+    def _step_crossing(self, now_s: float, speech: list) -> StepOutput:
+        road = self.road.state(now_s, hold=True)
+        cam = road.wanted_camera
+        times = []
+        for t, e in self.side_estimates.get(cam, []):
+            if e.approaching and (t.confirmed or e.time_to_margin_low_s is not None):
+                times.append((t.track_id, e.time_to_margin_low_s if e.time_to_margin_low_s is not None else 0.0))
+        times.sort(key=lambda x: x[1])
+        st = self.monitor.status(now_s, times)
+        if self.cfg.speak:
+            if st.alarm:
+                r = self.speaker.on_alarm(now_s, st.alarm, self._class_of(cam, st.alarm_track_id) or "car", cam)
+                if r:
+                    speech.append(r)
+            if st.veer and st.phase == "crossing":
+                r = self.speaker.on_veer(now_s, st.veer)
+                if r:
+                    speech.append(r)
+        if st.phase == "arrived":
+            self.mode, self.arrived_at = "arrived", now_s
+            if self.cfg.speak:
+                r = self.speaker.on_decision(now_s, "ARRIVED", st.reason, cam, None)
+                if r:
+                    speech.append(r)
+            return self._out("ARRIVED", st.reason, road, now_s, speech, crossing=st)
+        if st.phase == "abandoned":
+            self.mode, self.monitor = "deciding", None
+        return self._out("CROSSING", st.reason, road, now_s, speech, crossing=st,
+                         blocking=st.alarm_track_id)
+
+    def _out(self, decision: str, reason: str, road: RoadState, now_s: float, speech, d: Decision | None = None,
+             crossing: CrossingStatus | None = None, blocking: int | None = None) -> StepOutput:
+        cam = road.wanted_camera
+        sight = self.reliable_range(cam) if cam in ("left", "right") else None
+        if d is not None:
+            sight = d.sight_available_m
+        m = self.monitor
+        return StepOutput(
+            decision=decision, reason=reason, road=road, wanted_camera=cam,
+            crossing_time_s=self.dcfg.crossing_time_s(), road_width_m=self.dcfg.road_width_m,
+            sight_needed_m=self.dcfg.sight_needed_m(), sight_available_m=sight,
+            clear_for_s=d.clear_for_s if d is not None else None,
+            progress_m=m.progress_m if m is not None and decision in ("CROSSING", "ARRIVED") else None,
+            heading_error_deg=m.heading_error_deg if m is not None else None,
+            blocking_track_id=d.blocking_track_id if d is not None else blocking,
+            speech=speech, crossing=crossing)

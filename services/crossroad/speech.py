@@ -1,0 +1,125 @@
+"""What the crossing assistant says (pure: decisions in, SpeechRequests out).
+
+Decisions are spoken at priority "high" when they change (and WAIT / UNKNOWN are repeated every
+:attr:`Speaker.repeat_s`); "hurry" and "go back" are "urgent". A CROSS request lives only
+:data:`CROSS_TTL_S`: a "cross now" heard late is worse than none.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+from schemas.messages import SpeechRequest
+from wayguide.node import header
+
+SOURCE = "crossroad"
+CROSS_TTL_S = 1.5
+DECISION_TTL_S = 3.0
+URGENT_TTL_S = 1.5
+NUMBER_WORDS = ["zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten",
+                "eleven", "twelve", "thirteen", "fourteen", "fifteen", "sixteen", "seventeen", "eighteen",
+                "nineteen", "twenty"]
+
+
+def number_words(n: float) -> str:
+    k = int(max(0, n))  # round down: never promise more time than measured
+    if k < len(NUMBER_WORDS):
+        return NUMBER_WORDS[k]
+    return str(k)
+
+
+def vehicle_word(class_name: str) -> str:
+    return {"car": "Car", "truck": "Truck", "bus": "Bus", "motorcycle": "Motorcycle",
+            "bicycle": "Bicycle"}.get(class_name, "Vehicle")
+
+
+def decision_text(decision: str, reason: str, side: str, clear_for_s: float | None,
+                  class_name: str | None = None) -> str | None:
+    side_word = side if side in ("left", "right") else "side"
+    if decision == "CROSS":
+        if clear_for_s is not None:
+            s = number_words(clear_for_s)
+            return f"Cross now. Road clear for {s} second{'s' if s != 'one' else ''}."
+        return "Cross now."
+    if decision == "WAIT":
+        if class_name:
+            return f"Wait. {vehicle_word(class_name)} from the {side_word}."
+        if "light" in reason:
+            return "Wait. Traffic light is red."
+        return f"Wait. {reason[0].upper()}{reason[1:]}."
+    if decision == "UNKNOWN":
+        return f"I cannot judge this road: {reason}."
+    if decision == "ARRIVED":
+        return "You reached the other side."
+    return None
+
+
+@dataclass
+class Said:
+    key: str
+    text: str
+    t_s: float
+
+
+class Speaker:
+    def __init__(self, repeat_s: float = 6.0) -> None:
+        self.repeat_s = repeat_s
+        self._seq = itertools.count()
+        self._last: dict[str, Said] = {}
+
+    def _req(self, t_s: float, text: str, priority: str, key: str, ttl_s: float,
+             magnitude: float | None = None, category: str = "crossing") -> SpeechRequest:
+        n = next(self._seq)
+        self._last[key] = Said(key, text, t_s)
+        return SpeechRequest(header(n, SOURCE), f"crossroad-{n}", text, priority, category, key, ttl_s,
+                             None, magnitude, SOURCE)
+
+    def on_decision(self, t_s: float, decision: str, reason: str, side: str, clear_for_s: float | None,
+                    class_name: str | None = None) -> SpeechRequest | None:
+        text = decision_text(decision, reason, side, clear_for_s, class_name)
+        if text is None:
+            return None
+        key = "crossroad:decision"
+        last = self._last.get(key)
+        category = decision.lower()
+        changed = last is None or last.text.split(".")[0] != text.split(".")[0]
+        if decision == "CROSS":
+            # Say it once per CROSS episode (not again for a different "clear for" number).
+            if last is not None and last.text.startswith("Cross now"):
+                return None
+            return self._req(t_s, text, "high", key, CROSS_TTL_S, clear_for_s, category)
+        if changed or (last is not None and last.text != text and decision != "ARRIVED") or \
+                (decision in ("WAIT", "UNKNOWN") and t_s - last.t_s >= self.repeat_s):
+            if not changed and last is not None and last.text != text and t_s - last.t_s < 2.0:
+                return None  # same decision, new detail: not more often than every 2 s
+            return self._req(t_s, text, "high", key, DECISION_TTL_S, None, category)
+        return None
+
+    def on_alarm(self, t_s: float, alarm: str, class_name: str, side: str) -> SpeechRequest | None:
+        key = "crossroad:alarm"
+        text = f"{'Hurry' if alarm == 'hurry' else 'Go back'}! {vehicle_word(class_name)} from the {side}."
+        last = self._last.get(key)
+        if last is not None and last.text == text and t_s - last.t_s < 2.0:
+            return None
+        return self._req(t_s, text, "urgent", key, URGENT_TTL_S, None, "crossing_alarm")
+
+    def on_veer(self, t_s: float, veer: str) -> SpeechRequest | None:
+        key = "crossroad:veer"
+        turn = "left" if veer == "right" else "right"
+        text = f"Veering {veer}. Turn {turn} a little."
+        last = self._last.get(key)
+        if last is not None and t_s - last.t_s < 3.0:
+            return None
+        return self._req(t_s, text, "high", key, DECISION_TTL_S, None, "crossing_veer")
+
+    def on_road(self, t_s: float, side: str) -> SpeechRequest | None:
+        key = "crossroad:road"
+        text = f"Road ahead. Traffic from the {side}."
+        last = self._last.get(key)
+        if last is not None and last.text == text:
+            return None
+        return self._req(t_s, text, "normal", key, DECISION_TTL_S, None, "road")
+
+    def forget(self, key: str) -> None:
+        self._last.pop(key, None)

@@ -1,0 +1,169 @@
+"""Camera-height calibration (paper, VIII): the user looks down at the floor.
+
+The paper averages the valid depth of a frame taken looking straight down, after rejecting
+zero/near pixels and frames with too little valid area. Here the same, made robust: with the IMU
+the height is the median of ``-(up . P)`` over the valid pixels (so a camera not exactly
+perpendicular still gives the right height), and a robust plane fit refines it where it agrees.
+Per-user results live in one JSON file per user (:class:`HeightStore`); while walking,
+:func:`refresh` nudges the stored height towards floor fits that are clearly good.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import re
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from services.obstacles.floor import Intrinsics, irls_plane, ransac_floor
+from wayguide.errors import InputError
+
+log = logging.getLogger(__name__)
+
+#: Depth closer than this is the D455's "too near" zone or a hand in front of the lens.
+MIN_CALIB_DEPTH_M = 0.4
+#: Farther than this is not floor under a standing user looking down.
+MAX_CALIB_DEPTH_M = 3.0
+#: The paper's check: the share of the frame with valid depth must exceed this.
+MIN_VALID_SHARE = 0.5
+#: Looking down means the optical axis within this angle of straight down (when the IMU says so).
+MAX_TILT_FROM_DOWN_DEG = 35.0
+#: A plausible head-worn camera height.
+HEIGHT_RANGE_M = (0.8, 2.3)
+#: Floor inliers needed for a plane-refined height (share of the valid pixels).
+MIN_INLIER_SHARE = 0.6
+#: Refresh: the stored height moves this fraction towards each accepted fit (slow, ~50 fits).
+REFRESH_GAIN = 0.02
+#: ... and only from fits within this of the stored value (a curb or a ramp is not the floor).
+REFRESH_MAX_DIFF_M = 0.06
+#: Sub-sampling of the frame for the calibration (pixels).
+CALIB_STEP_PX = 4
+
+
+@dataclass
+class CalibrationResult:
+    ok: bool
+    camera_height_m: float | None
+    valid_share: float
+    inlier_share: float
+    method: str
+    reason: str = ""
+
+
+def calibrate_looking_down(depth_m: np.ndarray, intr: Intrinsics, up: np.ndarray | None = None) -> CalibrationResult:
+    """Camera height from one frame taken looking down at the floor."""
+    total = depth_m.size
+    good = (depth_m > MIN_CALIB_DEPTH_M) & (depth_m < MAX_CALIB_DEPTH_M)
+    share = float(good.sum()) / total
+    if share < MIN_VALID_SHARE:
+        return CalibrationResult(False, None, share, 0.0, "none",
+                                 f"only {share:.0%} of the frame has floor depth (need {MIN_VALID_SHARE:.0%}): "
+                                 "look down at open floor")
+    if up is not None:
+        up = np.asarray(up, float) / np.linalg.norm(up)
+        tilt = math.degrees(math.acos(float(np.clip(-up[2], -1, 1))))
+        if tilt > MAX_TILT_FROM_DOWN_DEG:
+            return CalibrationResult(False, None, share, 0.0, "none",
+                                     f"camera is {tilt:.0f} deg from looking down (need < {MAX_TILT_FROM_DOWN_DEG:.0f})")
+    s = CALIB_STEP_PX
+    sub = depth_m[::s, ::s]
+    ok = (sub > MIN_CALIB_DEPTH_M) & (sub < MAX_CALIB_DEPTH_M)
+    vs, us = np.nonzero(ok)
+    z = sub[ok].astype(np.float64)
+    pts = np.stack([(us * s - intr.cx) / intr.fx * z, (vs * s - intr.cy) / intr.fy * z, z], axis=1)
+    if up is None:
+        # The paper's way: looking straight down, the depth is the height (mean of valid depth).
+        h0 = float(np.median(z))
+        plane = ransac_floor(pts, h0, lambda d: 0.03 + 0.01 * d)
+        if plane is None:
+            return CalibrationResult(False, None, share, 0.0, "none", "no floor plane in the depth")
+        up_f, h, w = plane.up, plane.height_m, None
+        method = "depth_plane"
+    else:
+        h0 = float(np.median(-(pts @ up)))
+        up_f, h, w = irls_plane(pts, np.full(len(pts), 0.02), up, h0)
+        angle = math.degrees(math.acos(float(np.clip(up_f @ up, -1, 1))))
+        method = "imu+depth_plane" if angle < 5.0 else "imu_median"
+        if angle >= 5.0:
+            h = h0
+    res = np.abs(h + pts @ up_f)
+    inliers = float((res < 0.03).mean())
+    if inliers < MIN_INLIER_SHARE:
+        return CalibrationResult(False, None, share, inliers, method,
+                                 f"only {inliers:.0%} of the depth lies on one floor plane (need {MIN_INLIER_SHARE:.0%}): "
+                                 "something is in the way")
+    if not HEIGHT_RANGE_M[0] <= h <= HEIGHT_RANGE_M[1]:
+        return CalibrationResult(False, None, share, inliers, method,
+                                 f"height {h:.2f} m outside the plausible {HEIGHT_RANGE_M[0]}-{HEIGHT_RANGE_M[1]} m")
+    return CalibrationResult(True, round(float(h), 4), share, inliers, method)
+
+
+def refresh(stored_m: float, fitted_m: float) -> float:
+    """Move the stored height slightly towards a good floor fit (walking refresh)."""
+    if abs(fitted_m - stored_m) > REFRESH_MAX_DIFF_M:
+        return stored_m
+    return stored_m + REFRESH_GAIN * (fitted_m - stored_m)
+
+
+@dataclass
+class UserCalibration:
+    user: str
+    camera_height_m: float
+    method: str
+    updated_unix_s: float
+    samples: int = 1
+
+
+def default_calibration_dir() -> Path:
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "wayguide" / "obstacles"
+
+
+class HeightStore:
+    """One JSON file per user: ``<dir>/<user>.json``."""
+
+    def __init__(self, directory: str | os.PathLike | None = None) -> None:
+        self.dir = Path(directory) if directory else default_calibration_dir()
+
+    def path(self, user: str) -> Path:
+        if not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", user) or user.startswith("."):
+            raise InputError(f"calibration user: expected letters, digits, '_', '-', '.', got {user!r}")
+        return self.dir / f"{user}.json"
+
+    def load(self, user: str) -> UserCalibration | None:
+        p = self.path(user)
+        if not p.is_file():
+            return None
+        try:
+            data = json.loads(p.read_text())
+            cal = UserCalibration(**data)
+        except (ValueError, TypeError) as exc:
+            log.error("calibration %s is unreadable (%s): ignoring it, recalibrate", p, exc)
+            return None
+        if not HEIGHT_RANGE_M[0] <= cal.camera_height_m <= HEIGHT_RANGE_M[1]:
+            log.error("calibration %s: height %.2f m is implausible: ignoring it", p, cal.camera_height_m)
+            return None
+        return cal
+
+    def save(self, cal: UserCalibration) -> Path:
+        p = self.path(cal.user)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(asdict(cal), indent=2) + "\n")
+        tmp.replace(p)  # atomic: a crash never leaves half a file
+        return p
+
+    def store_result(self, user: str, result: CalibrationResult) -> UserCalibration:
+        if not result.ok or result.camera_height_m is None:
+            raise InputError(f"calibration for {user!r}: expected a successful result, got: {result.reason}")
+        prev = self.load(user)
+        cal = UserCalibration(user, result.camera_height_m, result.method, time.time(),
+                              (prev.samples + 1) if prev else 1)
+        self.save(cal)
+        return cal

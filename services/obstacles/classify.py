@@ -1,0 +1,140 @@
+"""Per-cell classes on a downsampled grid: floor, obstacle, drop-off, overhang, wall, unknown.
+
+The depth frame is block-averaged to cells of ``step`` x ``step`` pixels (valid pixels only),
+which both cuts the work by step^2 and the stereo noise by about ``step``. For every cell the
+measured point is expressed in a gravity-aligned frame on the floor: ``height`` above the fitted
+floor, ``forward`` and ``lateral`` along the floor (forward = where the head faces), ``horiz`` =
+horizontal distance from the camera's foot point.
+
+- floor: ``|height| <= tol(horiz)``;
+- drop_off: ``height < -tol``: depth beyond where the floor should be (curb, stairs, hole);
+- obstacle: ``tol < height <= head``; overhang: such a cell at or above ``overhang_min_height_m``
+  whose floor bin holds nothing lower (free space under it that a cane sweeps through);
+- wall is decided per hazard in hazards.py (wide and tall); unknown: no depth;
+- other: beyond range, or above the head (ceilings, canopies, sky).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from services.obstacles.floor import FloorPlane, Intrinsics, floor_tolerance_m
+
+OTHER, FLOOR, OBSTACLE, DROP_OFF, OVERHANG, WALL, UNKNOWN = 0, 1, 2, 3, 4, 5, 6
+LABELS = {"other": OTHER, "floor": FLOOR, "obstacle": OBSTACLE, "drop_off": DROP_OFF,
+          "overhang": OVERHANG, "wall": WALL, "unknown": UNKNOWN}
+#: Share of a cell's pixels that must have depth for the cell to have depth.
+MIN_VALID_SHARE = 0.5
+#: Floor bins for the overhang test (metres): about a cane's sweep resolution.
+BIN_M = 0.15
+
+
+def downsample_depth(depth_m: np.ndarray, step: int) -> np.ndarray:
+    """Block mean of the valid (> 0) depth; 0 where less than half the block has depth."""
+    h, w = depth_m.shape
+    gh, gw = h // step, w // step
+    d = depth_m[: gh * step, : gw * step].astype(np.float32, copy=False)
+    if step == 1:
+        return d.copy()
+    valid = (d > 0).astype(np.float32)
+    s = cv2.resize(d, (gw, gh), interpolation=cv2.INTER_AREA)
+    c = cv2.resize(valid, (gw, gh), interpolation=cv2.INTER_AREA)
+    out = np.zeros_like(s)
+    ok = c >= MIN_VALID_SHARE
+    out[ok] = s[ok] / c[ok]
+    return out
+
+
+@dataclass
+class Geometry:
+    """Per-cell geometry under one floor plane (all H x W float32 of the grid)."""
+
+    depth_m: np.ndarray
+    valid: np.ndarray
+    height_m: np.ndarray
+    forward_m: np.ndarray
+    lateral_m: np.ndarray
+    horiz_m: np.ndarray
+    d_up: np.ndarray  # up . r
+    d_fw: np.ndarray  # forward . r (forward_m = z d_fw, also where there is no depth)
+    d_rt: np.ndarray  # right . r
+    tol_m: np.ndarray
+
+
+def floor_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward and right unit vectors along the floor, in the camera frame.
+
+    Forward is the camera's z and image-up (-y) projected on the floor: it stays defined when
+    the user looks straight down (then the top of the image is forward).
+    """
+    v = np.array([0.0, -1.0, 1.0])
+    fwd = v - (v @ up) * up
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, up)
+    return fwd, right / np.linalg.norm(right)
+
+
+def cell_points(grid: Intrinsics, depth_m: np.ndarray) -> np.ndarray:
+    """3-D points (H x W x 3) of the cells in the camera frame."""
+    xs, ys = grid.rays()
+    return np.stack([depth_m * xs, depth_m * ys, depth_m], axis=-1)
+
+
+def geometry(grid: Intrinsics, depth_m: np.ndarray, plane: FloorPlane, cfg) -> Geometry:
+    xs, ys = grid.rays()
+    up = plane.up.astype(np.float32)
+    fwd, right = floor_axes(plane.up)
+    fwd, right = fwd.astype(np.float32), right.astype(np.float32)
+    d_up = up[0] * xs + up[1] * ys + up[2]
+    d_fw = fwd[0] * xs + fwd[1] * ys + fwd[2]
+    d_rt = right[0] * xs + right[1] * ys + right[2]
+    z = depth_m
+    valid = (z >= cfg.min_range_m) & (z <= cfg.max_range_m)
+    height = np.float32(plane.height_m) + z * d_up
+    forward = z * d_fw
+    lateral = z * d_rt
+    horiz = np.sqrt(forward * forward + lateral * lateral)
+    tol = floor_tolerance_m(horiz, cfg.floor_tol_base_m, cfg.floor_tol_per_m, cfg.floor_tol_per_m2)
+    return Geometry(z, valid, height, forward, lateral, horiz, d_up, d_fw, d_rt, tol.astype(np.float32))
+
+
+def classify(geo: Geometry, cfg) -> np.ndarray:
+    """Label per cell (uint8, values of LABELS; wall is assigned later per hazard)."""
+    labels = np.full(geo.depth_m.shape, OTHER, np.uint8)
+    labels[geo.depth_m <= 0] = UNKNOWN
+    v = geo.valid
+    h, tol = geo.height_m, geo.tol_m
+    head = cfg.user_height_m + cfg.head_margin_m
+    floor = v & (np.abs(h) <= tol)
+    drop = v & (h < -tol) & (geo.d_up < 0)
+    raised = v & (h > tol) & (h <= head)
+    labels[floor] = FLOOR
+    labels[drop] = DROP_OFF
+    labels[raised] = OBSTACLE
+    high = raised & (h >= cfg.overhang_min_height_m)
+    if high.any():
+        # The lowest raised point in each floor bin: with nothing low under it, it is an overhang.
+        fi = np.floor(geo.forward_m[raised] / BIN_M).astype(np.int32)
+        li = np.floor(geo.lateral_m[raised] / BIN_M).astype(np.int32)
+        fi -= fi.min()
+        li -= li.min()
+        ncol = int(li.max()) + 1
+        key = fi * ncol + li
+        lowest = np.full(int(key.max()) + 1, np.inf, np.float32)
+        np.minimum.at(lowest, key, h[raised])
+        cell_low = np.full(h.shape, np.inf, np.float32)
+        cell_low[raised] = lowest[key]
+        labels[high & (cell_low >= cfg.overhang_min_height_m)] = OVERHANG
+    return labels
+
+
+def upsample_labels(labels: np.ndarray, step: int, shape: tuple[int, int]) -> np.ndarray:
+    """Grid labels back to the image size (nearest), for the label image and the overlay."""
+    full = np.repeat(np.repeat(labels, step, axis=0), step, axis=1)
+    out = np.zeros(shape, np.uint8)
+    hh, ww = min(shape[0], full.shape[0]), min(shape[1], full.shape[1])
+    out[:hh, :ww] = full[:hh, :ww]
+    return out

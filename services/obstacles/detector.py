@@ -1,0 +1,201 @@
+"""One frame through the obstacles pipeline (pure: arrays in, results out; no I/O).
+
+depth -> cells (block mean) -> floor plane (IMU attitude + calibrated height, refined by a
+robust fit of the depth; RANSAC on depth alone without IMU) -> per-cell classes -> nearest
+hazard candidates per sector -> tracker (hysteresis) -> the Obstacles message.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from schemas.messages import Hazard, Header, Obstacles
+from services.obstacles import classify as cl
+from services.obstacles.attitude import Attitude
+from services.obstacles.config import ObstaclesConfig
+from services.obstacles.floor import FloorPlane, Intrinsics, fit_floor, floor_tolerance_m
+from services.obstacles.hazards import Candidate, HazardTracker, find_candidates, sector_masks
+
+log = logging.getLogger(__name__)
+
+#: Less than this share of cells with depth: the camera is blind (covered, too close, glare).
+MIN_DEPTH_SHARE = 0.05
+#: Floor cells in the corridor needed to say "the floor is in view".
+MIN_FLOOR_CELLS = 25
+#: Candidate floor cells for the fit lie within this band of the prior floor: the attitude
+#: error it may correct (tan ~3.5 deg per metre) plus head bob and noise.
+FIT_BAND_BASE_M = 0.06
+FIT_BAND_PER_M = 0.06
+#: Cells farther than this (horizontal) are not used for the fit: their noise is large.
+FIT_MAX_DISTANCE_M = 3.5
+#: At most this many cells enter the fit (evenly strided).
+FIT_MAX_POINTS = 2500
+
+
+#: A jump of the floor height between two vertically adjacent cells larger than this is a step
+#: (curb, stair): smooth attitude errors change it by ~1 cm per cell at most, noise less.
+STEP_JUMP_M = 0.06
+
+
+def beyond_a_step(height_m: np.ndarray, candidate: np.ndarray) -> np.ndarray:
+    """Cells farther up their column than the first step from the bottom of the image.
+
+    The floor the user stands on is the one reached from the bottom of the view without a step;
+    fitting the plane across a curb would tilt it between the two levels and hide the curb.
+    """
+    hh = np.where(candidate, height_m, np.nan)
+    jump = np.zeros(height_m.shape, bool)
+    with np.errstate(invalid="ignore"):
+        jump[:-1] = np.abs(hh[:-1] - hh[1:]) > STEP_JUMP_M
+    # From the bottom row upwards: once a column has had a step, everything above is beyond it.
+    return np.maximum.accumulate(jump[::-1], axis=0)[::-1]
+
+
+@dataclass
+class FrameResult:
+    stamp_ns: int
+    status: str
+    detail: str
+    floor_visible: bool
+    plane: FloorPlane | None
+    labels: np.ndarray  # grid labels (uint8)
+    candidates: list[Candidate]
+    hazards: list[Hazard] = field(default_factory=list)
+    clear_ahead_m: float | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    fitted_height_m: float | None = None  # a good depth fit's height (for the calibration refresh)
+
+    def angles_deg(self) -> tuple[float | None, float | None]:
+        if self.plane is None:
+            return None, None
+        p, r = self.plane.angles_deg()
+        return round(p, 2), round(r, 2)
+
+
+class ObstacleDetector:
+    def __init__(self, cfg: ObstaclesConfig, intrinsics: Intrinsics, camera_height_m: float | None = None,
+                 calibrated: bool = False) -> None:
+        self.cfg = cfg
+        self.intr = intrinsics
+        self.grid = intrinsics.grid(cfg.grid_step_px)
+        self.camera_height_m = camera_height_m or cfg.default_camera_height_m()
+        self.calibrated = calibrated or cfg.camera_height_m > 0
+        self.tracker = HazardTracker(cfg.track_on_frames, cfg.track_window, cfg.track_off_frames)
+        self.frames = 0
+        self.fits_rejected = 0
+
+    def set_height(self, height_m: float, calibrated: bool = True) -> None:
+        self.camera_height_m = float(height_m)
+        self.calibrated = calibrated
+
+    def _tol(self, d):
+        c = self.cfg
+        return floor_tolerance_m(d, c.floor_tol_base_m, c.floor_tol_per_m, c.floor_tol_per_m2)
+
+    def _floor(self, cells: np.ndarray, attitude: Attitude | None) -> FloorPlane | None:
+        cfg = self.cfg
+        h0 = self.camera_height_m
+        pts = cl.cell_points(self.grid, cells)
+        valid = (cells >= cfg.min_range_m) & (cells <= cfg.max_range_m)
+        if attitude is not None and attitude.valid:
+            up0 = attitude.up
+            height = h0 + pts @ up0.astype(np.float32)
+            fwd, right = cl.floor_axes(up0)
+            horiz = np.hypot(pts @ fwd.astype(np.float32), pts @ right.astype(np.float32))
+            band = FIT_BAND_BASE_M + FIT_BAND_PER_M * horiz + self._tol(horiz)
+            sel = valid & (np.abs(height) < band) & (horiz < FIT_MAX_DISTANCE_M)
+            sel &= ~beyond_a_step(height, sel)
+            idx = np.flatnonzero(sel)
+            idx = idx[:: max(1, len(idx) // FIT_MAX_POINTS)]  # the fit's cost; plenty for 4 parameters
+            fit = fit_floor(pts.reshape(-1, 3)[idx].astype(np.float64), horiz.ravel()[idx], up0, h0, self._tol,
+                            cfg.max_attitude_correction_deg, cfg.max_height_correction_m, self.calibrated)
+            if fit is not None:
+                return fit
+            self.fits_rejected += 1
+            return FloorPlane(up0, h0, "imu")
+        # No usable IMU: the floor from depth alone, among the lower half of the view mostly.
+        sel = valid & (pts[..., 2] < FIT_MAX_DISTANCE_M + 1.0)
+        p = pts[sel].astype(np.float64)
+        step = max(1, len(p) // FIT_MAX_POINTS)  # RANSAC scoring cost: a few thousand points are plenty
+        fit = fit_floor(p[::step], np.linalg.norm(p[::step], axis=1), None, h0, self._tol,
+                        cfg.max_attitude_correction_deg, cfg.max_height_correction_m, self.calibrated)
+        return fit
+
+    def process(self, depth_m: np.ndarray, stamp_ns: int, attitude: Attitude | None) -> FrameResult:
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        self.frames += 1
+        if depth_m.shape != (self.intr.height, self.intr.width):
+            raise ValueError(f"depth: expected {self.intr.height}x{self.intr.width}, got {depth_m.shape}")
+        cells = cl.downsample_depth(depth_m, cfg.grid_step_px)
+        t1 = time.perf_counter()
+        flags = []
+        imu_state = "ok"
+        if attitude is None or attitude.up is None:
+            imu_state = "no_imu"
+            flags.append("no IMU: floor from depth alone")
+        elif attitude.stale:
+            imu_state = "imu_stale"
+            flags.append(f"IMU stale ({attitude.age_s:.2f} s): floor from depth alone")
+        if not self.calibrated:
+            flags.append(f"uncalibrated: camera height {self.camera_height_m:.2f} m assumed")
+        depth_share = float((cells > 0).mean())
+        if depth_share < MIN_DEPTH_SHARE:
+            labels = np.full(cells.shape, cl.UNKNOWN, np.uint8)
+            hazards = self.tracker.update([])
+            return FrameResult(stamp_ns, "no_depth", "; ".join([f"only {depth_share:.0%} of the view has depth"] + flags),
+                               False, None, labels, [], hazards, None, {"total": (time.perf_counter() - t0) * 1e3})
+        plane = self._floor(cells, attitude)
+        t2 = time.perf_counter()
+        if plane is None:
+            labels = np.where(cells > 0, cl.OTHER, cl.UNKNOWN).astype(np.uint8)
+            hazards = self.tracker.update([])
+            status = imu_state if imu_state != "ok" else "floor_not_in_view"
+            return FrameResult(stamp_ns, status, "; ".join(["no floor found in the depth"] + flags), False, None,
+                               labels, [], hazards, None, {"total": (time.perf_counter() - t0) * 1e3})
+        geo = cl.geometry(self.grid, cells, plane, cfg)
+        labels = cl.classify(geo, cfg)
+        t3 = time.perf_counter()
+        cands = find_candidates(geo, labels, cfg, plane.source, plane.height_m)
+        hazards = self.tracker.update(cands)
+        t4 = time.perf_counter()
+        ahead = sector_masks(geo, cfg)["ahead"]
+        floor_ahead = ahead & (labels == cl.FLOOR)
+        floor_visible = int(floor_ahead.sum()) >= MIN_FLOOR_CELLS
+        clear = None
+        if floor_visible:
+            far = float(np.percentile(geo.horiz_m[floor_ahead], 95))
+            hz_ahead = [h.distance_m for h in hazards if h.sector == "ahead"]
+            clear = round(min([far] + hz_ahead), 3)
+        else:
+            flags.insert(0, "floor not in view ahead")
+        if imu_state != "ok":
+            status = imu_state
+        elif not floor_visible:
+            status = "floor_not_in_view"
+        elif not self.calibrated:
+            status = "uncalibrated"
+        else:
+            status = "ok"
+        fitted = plane.height_m if plane.source in ("imu+depth", "depth") and floor_visible else None
+        timings = {"downsample": (t1 - t0) * 1e3, "floor": (t2 - t1) * 1e3, "classify": (t3 - t2) * 1e3,
+                   "hazards": (t4 - t3) * 1e3, "total": (time.perf_counter() - t0) * 1e3}
+        return FrameResult(stamp_ns, status, "; ".join(flags), floor_visible, plane, labels, cands, hazards, clear,
+                           timings, fitted)
+
+    def message(self, res: FrameResult, header: Header) -> Obstacles:
+        pitch, roll = res.angles_deg()
+        h = res.plane.height_m if res.plane is not None else self.camera_height_m
+        return Obstacles(header, list(res.hazards), res.status, bool(res.floor_visible), round(float(h), 3),
+                         pitch, roll, self.cfg.corridor_width_m, res.clear_ahead_m if res.floor_visible else None,
+                         res.detail)
+
+
+def no_frame_message(cfg: ObstaclesConfig, header: Header, status: str, detail: str, height_m: float) -> Obstacles:
+    """What to publish when a frame could not be used at all (never "clear")."""
+    return Obstacles(header, [], status, False, round(float(height_m), 3), None, None, cfg.corridor_width_m, None, detail)
+

@@ -1,0 +1,236 @@
+"""The theoretical floor: expected depth of the floor for every pixel, and fitting it to depth.
+
+The floor is the plane ``up . P = -h`` in the camera frame (``up`` = world-up in the camera
+frame, unit; ``h`` = camera height above the floor). A pixel (u, v) looks along
+``r = ((u - cx) / fx, (v - cy) / fy, 1)``; RealSense depth is the z coordinate, so the point is
+``P = z r`` and the floor is met at
+
+    z_floor(u, v) = h / -(up . r)          (only where up . r < 0: below the horizon)
+
+Pitch and roll both enter through ``up``. With roll = 0, ``up . r`` depends on the row only, which
+is the paper's per-row table (section VIII): :func:`row_table` keeps it as a fast path.
+The height of any measured point above the floor is ``h + z (up . r)``, which is what the
+classes are decided on (tolerance growing with distance, see :func:`floor_tolerance_m`).
+
+:func:`fit_floor` refines (up, h) from the depth itself: a robust (Tukey IRLS) plane fit seeded
+with the IMU prior, bounded to small corrections; with no usable IMU a seeded RANSAC finds the
+floor from depth alone.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.obstacles.attitude import angles_from_up
+
+log = logging.getLogger(__name__)
+
+#: Tukey biweight cut-off in units of the local tolerance (about 4.7 sigma of a Gaussian).
+TUKEY_C = 2.5
+#: IRLS iterations: the prior is close, three or four suffice.
+IRLS_ITERATIONS = 4
+#: A fit needs this many floor cells spread over at least FIT_MIN_SPREAD_M in two directions.
+FIT_MIN_POINTS = 40
+FIT_MIN_SPREAD_M = 0.4
+#: RANSAC without IMU: hypotheses (seeded, deterministic) and the plausible camera set-ups.
+RANSAC_ITERATIONS = 80
+RANSAC_PITCH_RANGE_DEG = (-15.0, 89.9)
+RANSAC_MAX_ROLL_DEG = 45.0
+RANSAC_HEIGHT_RANGE_M = (0.5, 2.3)
+RANSAC_INLIER_M = 0.04
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @classmethod
+    def from_camera_info(cls, info) -> "Intrinsics":
+        return cls(info.width, info.height, info.fx_px, info.fy_px, info.cx_px, info.cy_px)
+
+    def grid(self, step: int) -> "Intrinsics":
+        """Intrinsics of the image block-averaged by ``step`` (cell centres)."""
+        w, h = self.width // step, self.height // step
+        return Intrinsics(w, h, self.fx / step, self.fy / step,
+                          (self.cx + 0.5) / step - 0.5, (self.cy + 0.5) / step - 0.5)
+
+    def rays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised ray coordinates x_n (1 x W) and y_n (H x 1): r = (x_n, y_n, 1)."""
+        xs = ((np.arange(self.width, dtype=np.float32) - self.cx) / self.fx)[None, :]
+        ys = ((np.arange(self.height, dtype=np.float32) - self.cy) / self.fy)[:, None]
+        return xs, ys
+
+
+@dataclass
+class FloorPlane:
+    up: np.ndarray  # world-up in the camera frame (unit)
+    height_m: float  # camera height above this plane
+    source: str  # "imu", "imu+depth", "depth", "none"
+    inliers: int = 0
+    residual_m: float | None = None
+
+    def angles_deg(self) -> tuple[float, float]:
+        return angles_from_up(self.up)
+
+
+def up_dot_ray(intr: Intrinsics, up: np.ndarray) -> np.ndarray:
+    """``up . r`` for every pixel (H x W float32); the floor is below the horizon where < 0."""
+    xs, ys = intr.rays()
+    return (np.float32(up[0]) * xs + np.float32(up[1]) * ys + np.float32(up[2])).astype(np.float32)
+
+
+def expected_floor_depth(intr: Intrinsics, up: np.ndarray, height_m: float) -> np.ndarray:
+    """Theoretical floor depth (z, metres) per pixel; 0 where the ray never meets the floor."""
+    d = up_dot_ray(intr, up)
+    out = np.zeros(d.shape, np.float32)
+    below = d < -1e-6
+    out[below] = np.float32(height_m) / -d[below]
+    return out
+
+
+def row_table(intr: Intrinsics, pitch_deg: float, height_m: float) -> np.ndarray:
+    """The paper's fast path: floor depth per image row for a camera with no roll (length H)."""
+    p = math.radians(pitch_deg)
+    _, ys = intr.rays()
+    d = (-math.cos(p) * ys[:, 0] - math.sin(p)).astype(np.float32)
+    out = np.zeros(d.shape, np.float32)
+    below = d < -1e-6
+    out[below] = np.float32(height_m) / -d[below]
+    return out
+
+
+def height_above_floor(depth_m: np.ndarray, d_up: np.ndarray, height_m: float) -> np.ndarray:
+    """Height of each measured point above the floor (``h + z up.r``); NaN where no depth."""
+    out = np.float32(height_m) + depth_m * d_up
+    out[depth_m <= 0] = np.nan
+    return out
+
+
+def floor_tolerance_m(distance_m: np.ndarray, base_m: float, per_m: float, per_m2: float) -> np.ndarray:
+    """Allowed |height| of a floor point at horizontal distance d: noise and attitude error grow."""
+    return base_m + per_m * distance_m + per_m2 * distance_m * distance_m
+
+
+def _tukey(u: np.ndarray) -> np.ndarray:
+    w = 1.0 - (u / TUKEY_C) ** 2
+    return np.where(np.abs(u) < TUKEY_C, w * w, 0.0)
+
+
+def _weighted_plane(points: np.ndarray, weights: np.ndarray, up_hint: np.ndarray) -> tuple[np.ndarray, float] | None:
+    wsum = float(weights.sum())
+    if wsum <= 1e-9:
+        return None
+    mu = (points * weights[:, None]).sum(0) / wsum
+    q = points - mu
+    cov = (q * weights[:, None]).T @ q
+    evals, evecs = np.linalg.eigh(cov)
+    n = evecs[:, 0]
+    if float(n @ up_hint) < 0:
+        n = -n
+    return n / np.linalg.norm(n), float(-n @ mu)
+
+
+def _spread_ok(points: np.ndarray, up: np.ndarray) -> bool:
+    """Inliers must span the floor in two directions, or the plane's tilt is not determined."""
+    q = points - points.mean(0)
+    q = q - np.outer(q @ up, up)
+    cov = q.T @ q / max(1, len(points))
+    evals = np.sort(np.linalg.eigvalsh(cov))
+    return bool(math.sqrt(max(evals[1], 0.0)) * 2 > FIT_MIN_SPREAD_M / 2 and math.sqrt(max(evals[2], 0.0)) * 2 > FIT_MIN_SPREAD_M)
+
+
+def irls_plane(points: np.ndarray, scale_m: np.ndarray, up0: np.ndarray, h0: float,
+               iterations: int = IRLS_ITERATIONS) -> tuple[np.ndarray, float, np.ndarray]:
+    """Tukey-IRLS plane fit started at (up0, h0). Returns (up, h, weights)."""
+    up, h = up0.astype(float), float(h0)
+    w = np.zeros(len(points))
+    for _ in range(iterations):
+        res = h + points @ up
+        w = _tukey(res / scale_m)
+        fit = _weighted_plane(points, w, up0)
+        if fit is None:
+            break
+        up, h = fit
+    res = h + points @ up
+    w = _tukey(res / scale_m)
+    return up, h, w
+
+
+def fit_floor(points: np.ndarray, horiz_m: np.ndarray, prior_up: np.ndarray | None, prior_h: float,
+              tol_fn, max_angle_deg: float, max_dh_m: float, height_known: bool) -> FloorPlane | None:
+    """Refine the floor from candidate points (N x 3, camera frame) near the prior plane.
+
+    ``horiz_m``: each point's horizontal distance under the prior (for the tolerance).
+    Returns None when the depth does not determine a floor that agrees with the prior.
+    """
+    if prior_up is None:
+        return ransac_floor(points, prior_h if height_known else None, tol_fn)
+    if len(points) < FIT_MIN_POINTS:
+        return None
+    scale = tol_fn(horiz_m) * 0.6
+    up, h, w = irls_plane(points, scale, prior_up, prior_h)
+    inl = w > 0.05
+    n_in = int(inl.sum())
+    if n_in < FIT_MIN_POINTS or not _spread_ok(points[inl], up):
+        return None
+    angle = math.degrees(math.acos(float(np.clip(up @ prior_up, -1.0, 1.0))))
+    if angle > max_angle_deg:
+        log.debug("floor fit rejected: %.1f deg from the IMU (max %.1f)", angle, max_angle_deg)
+        return None
+    if height_known and abs(h - prior_h) > max_dh_m:
+        log.debug("floor fit rejected: height %.3f m vs calibrated %.3f m", h, prior_h)
+        return None
+    res = h + points[inl] @ up
+    return FloorPlane(up, h, "imu+depth", n_in, float(np.sqrt(np.mean(res * res))))
+
+
+def ransac_floor(points: np.ndarray, known_h: float | None, tol_fn, seed: int = 0) -> FloorPlane | None:
+    """Floor from depth alone (no IMU): seeded RANSAC among plausible head-worn set-ups."""
+    n = len(points)
+    if n < FIT_MIN_POINTS:
+        return None
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(RANSAC_ITERATIONS, 3))
+    a, b, c = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-6
+    normals[ok] /= norms[ok, None]
+    # Orient each normal so that the camera (origin) is on its positive side: h = -n.a > 0.
+    hs = -(normals * a).sum(1)
+    flip = hs < 0
+    normals[flip] *= -1
+    hs[flip] *= -1
+    best, best_score = None, 0.0
+    for i in np.flatnonzero(ok):
+        up, h = normals[i], float(hs[i])
+        if not RANSAC_HEIGHT_RANGE_M[0] <= h <= RANSAC_HEIGHT_RANGE_M[1]:
+            continue
+        pitch, roll = angles_from_up(up)
+        if not (RANSAC_PITCH_RANGE_DEG[0] <= pitch <= RANSAC_PITCH_RANGE_DEG[1]) or abs(roll) > RANSAC_MAX_ROLL_DEG:
+            continue
+        res = np.abs(h + points @ up)
+        score = float((res < RANSAC_INLIER_M).sum())
+        if known_h is not None:
+            score *= math.exp(-((h - known_h) / 0.15) ** 2)
+        if score > best_score:
+            best, best_score = (up, h), score
+    if best is None:
+        return None
+    up, h = best
+    horiz = np.linalg.norm(points - np.outer(points @ up, up), axis=1)
+    up, h, w = irls_plane(points, tol_fn(horiz) * 0.6, up, h)
+    inl = w > 0.05
+    if int(inl.sum()) < FIT_MIN_POINTS or not _spread_ok(points[inl], up):
+        return None
+    res = h + points[inl] @ up
+    return FloorPlane(up, h, "depth", int(inl.sum()), float(np.sqrt(np.mean(res * res))))

@@ -1,0 +1,69 @@
+"""``[odometry]`` configuration (env ``WAYGUIDE_ODOMETRY_<FIELD>``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from wayguide.errors import ConfigError
+
+METHODS = ("auto", "xshape", "flow", "fit", "paper-flow")
+
+
+@dataclass
+class OdometryConfig:
+    method: str = "auto"
+
+    # --- depth validity -------------------------------------------------------------------
+    min_depth_m: float = 0.3  # D455 minimum range is ~0.4 m at 640x480; below is noise
+    max_depth_m: float = 8.0  # depth error grows with z^2; beyond ~8 m it is too coarse for odometry
+
+    # --- method 2: tracked features + flow + depth ---------------------------------------
+    max_features: int = 300
+    min_feature_distance_px: int = 12
+    feature_quality: float = 0.005
+    lk_window_px: int = 21
+    lk_levels: int = 3
+    fb_max_px: float = 1.0  # forward-backward check: drops salt-and-pepper jumps
+    min_points: int = 25  # rescan when fewer tracked points with depth remain
+    min_inliers: int = 15
+    ransac_reproj_px: float = 2.0
+    keyframe_min_ratio: float = 0.5  # new keyframe when fewer than this share of the keyframe's points remain
+    max_rotation_radps: float = 6.0  # paper: reset the tracks on a rotation faster than this (gyro)
+    max_walk_speed_mps: float = 2.5  # faster apparent motion of the scene is a dynamic body
+    orb_features: int = 2000  # descriptor matching when flow loses the track (large baselines)
+    orb_ratio: float = 0.8
+    paper_factor: float = 1.0  # the paper's calibration factor of its distance relation
+    refine_depth: bool = True  # add the depth of matched points in the new frame to the PnP refinement
+
+    # --- method 1: X-shape ----------------------------------------------------------------
+    xshape_points: int = 41  # samples per diagonal of the X
+    xshape_half_width_frac: float = 0.35  # half-size of the X as a fraction of the image width
+    xshape_max_range_m: float = 5.0
+    xshape_flatness_m: float = 0.04  # critical deviation from the plane (plus 1% of the depth)
+    xshape_min_valid: float = 0.7
+
+    # --- method 3: whole-frame fitting ----------------------------------------------------
+    fit_width_px: int = 160  # the fit runs on images this wide (coarse-to-fine below it)
+    fit_levels: int = 2
+    fit_iterations: int = 8
+    fit_residual_gray: float = 25.0  # pixels still off by more than this after the fit are dynamic
+    fit_min_confidence: float = 0.3
+
+    # --- automatic choice / fusion --------------------------------------------------------
+    flow_min_confidence: float = 0.35
+    tilt_gain: float = 0.02  # per-frame fraction of roll/pitch pulled toward the IMU's gravity
+    still_window_s: float = 0.5
+    distance_anchor_m: float = 0.25  # walked distance grows in chords of this length (no noise while still)
+    mask_every_n: int = 3  # node: publish the dynamic mask every n frames
+
+    def validate(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(f"config [odometry].method: expected one of {list(METHODS)}, got {self.method!r}")
+        if not 0 < self.min_depth_m < self.max_depth_m:
+            raise ConfigError(f"config [odometry]: expected 0 < min_depth_m < max_depth_m, got "
+                              f"{self.min_depth_m}, {self.max_depth_m}")
+        if self.min_inliers < 4 or self.min_points < self.min_inliers:
+            raise ConfigError(f"config [odometry]: expected 4 <= min_inliers <= min_points, got "
+                              f"{self.min_inliers}, {self.min_points}")
+        if self.fit_width_px < 40:
+            raise ConfigError(f"config [odometry].fit_width_px: expected >= 40, got {self.fit_width_px}")

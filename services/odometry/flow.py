@@ -1,0 +1,402 @@
+"""Method 2 (paper VI): pixels that stand out, tracked with pyramidal optical flow, depth taken once.
+
+Two modes:
+
+* ``pnp`` (default): the tracked pixels' 3-D positions are taken from depth once, in the keyframe
+  where they were first seen; every new frame's 2-D tracks give the 6-DoF pose against that
+  keyframe by PnP + RANSAC, refined by Gauss-Newton on the reprojection error plus the depth the
+  new frame measures at the tracks (so the translation along the view direction is held by depth,
+  not only by parallax). When flow loses the track (large baselines: low frame rate, a fast head
+  turn), ORB descriptors are matched between the previous frame and this one instead.
+* ``paper``: the paper's own relation, new distance = old distance * (old / new pixel position
+  along y, measured from the principal point) * factor, after removing the head rotation measured
+  by the gyro; forward motion only, rotation from the gyro. Kept so it can be measured.
+
+The paper's error handling: a speed gate drops points that move faster than a walker could
+(dynamic bodies), a rotation faster than ``max_rotation_radps`` resets the tracks, a forward-
+backward flow check drops jumps (salt-and-pepper), fewer than ``min_points`` tracked points
+trigger a rescan.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from services.odometry import pose as se3
+from services.odometry.config import OdometryConfig
+from services.odometry.inputs import Intrinsics
+
+log = logging.getLogger(__name__)
+
+#: Depth noise model sigma_z = a + b z^2 (structured light / active stereo grow with z^2).
+DEPTH_SIGMA_A_M = 0.003
+DEPTH_SIGMA_B_PER_M = 0.002
+#: Pixel noise of a tracked corner (px) used to weight reprojection against depth residuals.
+PIXEL_SIGMA_PX = 1.0
+#: A track's depth is rejected when its 3x3 neighbourhood spans more than this fraction of it (an edge).
+EDGE_DEPTH_SPREAD = 0.05
+#: Huber threshold (in sigmas) of the refinement.
+HUBER_K = 1.5
+REFINE_ITERATIONS = 6
+#: The paper's relation needs a pixel some way off the principal row: closer rows give ratios of noise.
+PAPER_MIN_OFFSET_PX = 25.0
+#: RANSAC iterations / confidence of PnP.
+RANSAC_ITERATIONS = 200
+RANSAC_CONFIDENCE = 0.999
+#: Confidence reaches 1 at this many inliers.
+FULL_CONFIDENCE_INLIERS = 80
+
+
+def to_gray(color_bgr: np.ndarray) -> np.ndarray:
+    if color_bgr.ndim == 2:
+        return color_bgr
+    return cv2.cvtColor(color_bgr, cv2.COLOR_BGR2GRAY)
+
+
+def depth_sigma_m(z: np.ndarray) -> np.ndarray:
+    return DEPTH_SIGMA_A_M + DEPTH_SIGMA_B_PER_M * z * z
+
+
+def sample_depth(depth_m: np.ndarray, pts: np.ndarray, min_m: float, max_m: float) -> np.ndarray:
+    """Depth at the (rounded) pixel of each point; 0 where missing, out of range or on an edge."""
+    h, w = depth_m.shape
+    u = np.clip(np.round(pts[:, 0]).astype(int), 1, w - 2)
+    v = np.clip(np.round(pts[:, 1]).astype(int), 1, h - 2)
+    z = depth_m[v, u].astype(np.float64)
+    patch = np.stack([depth_m[v + dv, u + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], axis=1)
+    spread = patch.max(axis=1) - np.where(patch > 0, patch, np.inf).min(axis=1)
+    ok = (z >= min_m) & (z <= max_m) & (patch.min(axis=1) > 0) & (spread <= EDGE_DEPTH_SPREAD * z)
+    inside = (pts[:, 0] >= 0) & (pts[:, 0] <= w - 1) & (pts[:, 1] >= 0) & (pts[:, 1] <= h - 1)
+    return np.where(ok & inside, z, 0.0)
+
+
+def backproject(pts: np.ndarray, z: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    return np.column_stack([(pts[:, 0] - intr.cx) * z / intr.fx, (pts[:, 1] - intr.cy) * z / intr.fy, z])
+
+
+def project(P: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    z = np.where(np.abs(P[:, 2]) < 1e-9, 1e-9, P[:, 2])
+    return np.column_stack([intr.fx * P[:, 0] / z + intr.cx, intr.fy * P[:, 1] / z + intr.cy])
+
+
+def rotate_pixels(pts: np.ndarray, R_to_from: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    """Where pixels land after a pure rotation (``R_to_from`` maps 'from' camera vectors to 'to')."""
+    rays = np.column_stack([(pts[:, 0] - intr.cx) / intr.fx, (pts[:, 1] - intr.cy) / intr.fy, np.ones(len(pts))])
+    r = rays @ R_to_from.T
+    return project(r, intr)
+
+
+def pnp_ransac(P: np.ndarray, p: np.ndarray, intr: Intrinsics, reproj_px: float,
+               T_guess: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray]:
+    """T_cur_ref from 3-D points in the reference frame and their 2-D positions now; inlier mask."""
+    if len(P) < 6:
+        return None, np.zeros(len(P), bool)
+    K = intr.K()
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(P.astype(np.float64), p.astype(np.float64), K, None,
+                                             iterationsCount=RANSAC_ITERATIONS, reprojectionError=reproj_px,
+                                             confidence=RANSAC_CONFIDENCE, flags=cv2.SOLVEPNP_SQPNP)
+    if not ok or inl is None or len(inl) < 6:
+        return None, np.zeros(len(P), bool)
+    mask = np.zeros(len(P), bool)
+    mask[inl[:, 0]] = True
+    rvec, tvec = cv2.solvePnPRefineLM(P[mask].astype(np.float64), p[mask].astype(np.float64), K, None, rvec, tvec)
+    T = se3.make(cv2.Rodrigues(rvec)[0], tvec.ravel())
+    # re-select inliers with the refined pose
+    err = np.linalg.norm(project(P @ T[:3, :3].T + T[:3, 3], intr) - p, axis=1)
+    front = (P @ T[:3, :3].T + T[:3, 3])[:, 2] > 0
+    return T, (err < reproj_px) & front
+
+
+def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.ndarray, intr: Intrinsics,
+                      iterations: int = REFINE_ITERATIONS) -> np.ndarray:
+    """Gauss-Newton on reprojection (px) + depth measured now at the track (m), Huber-weighted.
+
+    ``z_now`` is 0 where the new frame has no depth at the track.
+    """
+    T = T.copy()
+    fx, fy = intr.fx, intr.fy
+    has_z = z_now > 0
+    sig_z = depth_sigma_m(np.where(has_z, z_now, 1.0))
+    for _ in range(iterations):
+        X = P @ T[:3, :3].T + T[:3, 3]
+        x, y, z = X[:, 0], X[:, 1], np.maximum(X[:, 2], 1e-6)
+        uv = np.column_stack([fx * x / z + intr.cx, fy * y / z + intr.cy])
+        r_uv = (uv - p) / PIXEL_SIGMA_PX
+        # d(uv)/dX
+        Ju = np.zeros((len(P), 2, 3))
+        Ju[:, 0, 0] = fx / z
+        Ju[:, 0, 2] = -fx * x / z**2
+        Ju[:, 1, 1] = fy / z
+        Ju[:, 1, 2] = -fy * y / z**2
+        # dX/d(delta) for a left perturbation: [I, -[X]x]
+        Jx = np.zeros((len(P), 3, 6))
+        Jx[:, :, :3] = np.eye(3)
+        Jx[:, 0, 4], Jx[:, 0, 5] = X[:, 2], -X[:, 1]
+        Jx[:, 1, 3], Jx[:, 1, 5] = -X[:, 2], X[:, 0]
+        Jx[:, 2, 3], Jx[:, 2, 4] = X[:, 1], -X[:, 0]
+        J_uv = np.einsum("nij,njk->nik", Ju, Jx) / PIXEL_SIGMA_PX  # n x 2 x 6
+        r_z = np.where(has_z, (X[:, 2] - z_now) / sig_z, 0.0)
+        J_z = Jx[:, 2, :] / sig_z[:, None] * has_z[:, None]
+        res = np.concatenate([r_uv.reshape(-1), r_z])
+        J = np.concatenate([J_uv.reshape(-1, 6), J_z])
+        a = np.abs(res)
+        w = np.where(a <= HUBER_K, 1.0, HUBER_K / np.maximum(a, 1e-12))
+        H = J.T @ (J * w[:, None])
+        g = J.T @ (w * res)
+        try:
+            dx = -np.linalg.solve(H + 1e-6 * np.eye(6), g)
+        except np.linalg.LinAlgError:
+            break
+        T = se3.exp_se3(dx) @ T
+        if np.linalg.norm(dx) < 1e-7:
+            break
+    return T
+
+
+@dataclass
+class FlowResult:
+    ok: bool
+    T_prev_cur: np.ndarray | None  # camera motion of this frame: pose_cur = pose_prev @ T_prev_cur
+    confidence: float
+    inliers: int
+    tracked: int
+    reason: str
+    source: str = "flow"  # "flow" or "orb" (descriptor fallback) or "paper"
+    outlier_pts: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
+
+
+class FlowOdometry:
+    """Method 2. Call :meth:`step` once per frame."""
+
+    def __init__(self, intr: Intrinsics, cfg: OdometryConfig | None = None, mode: str = "pnp"):
+        if mode not in ("pnp", "paper"):
+            raise ValueError(f"FlowOdometry mode: expected 'pnp' or 'paper', got {mode!r}")
+        self.intr = intr
+        self.cfg = cfg or OdometryConfig()
+        self.mode = mode
+        self.orb = cv2.ORB_create(self.cfg.orb_features)
+        self.reset()
+
+    def reset(self) -> None:
+        self.prev_gray: np.ndarray | None = None
+        self.prev_depth: np.ndarray | None = None
+        self.prev_stamp_ns: int | None = None
+        self.kf_P = np.zeros((0, 3))  # 3-D of each track in the keyframe
+        self.kf_uv = np.zeros((0, 2), np.float32)  # where each track was first seen
+        self.tracks = np.zeros((0, 2), np.float32)  # where each track is in the previous frame
+        self.kf_count = 0
+        self.kf_stamp_ns = 0
+        self.T_kf_prev = np.eye(4)
+        self.R_kf_prev_gyro = np.eye(3)
+        self.resets = 0
+        self.keyframes = 0
+
+    # -- features -------------------------------------------------------------------------
+    def _detect(self, gray: np.ndarray, depth: np.ndarray, existing: np.ndarray) -> np.ndarray:
+        cfg = self.cfg
+        mask = ((depth >= cfg.min_depth_m) & (depth <= cfg.max_depth_m)).astype(np.uint8) * 255
+        for x, y in existing:
+            cv2.circle(mask, (int(x), int(y)), cfg.min_feature_distance_px, 0, -1)
+        want = cfg.max_features - len(existing)
+        if want <= 0:
+            return np.zeros((0, 2), np.float32)
+        pts = cv2.goodFeaturesToTrack(gray, want, cfg.feature_quality, cfg.min_feature_distance_px, mask=mask,
+                                      blockSize=5)
+        return np.zeros((0, 2), np.float32) if pts is None else pts.reshape(-1, 2).astype(np.float32)
+
+    def _new_keyframe(self, gray: np.ndarray, depth: np.ndarray, stamp_ns: int, keep: np.ndarray) -> None:
+        """Anchor the kept tracks (their depth now) plus fresh corners in this frame."""
+        fresh = self._detect(gray, depth, keep)
+        pts = np.vstack([keep.reshape(-1, 2), fresh]).astype(np.float32)
+        z = sample_depth(depth, pts, self.cfg.min_depth_m, self.cfg.max_depth_m)
+        ok = z > 0
+        self.tracks = pts[ok]
+        self.kf_uv = pts[ok].copy()
+        self.kf_P = backproject(pts[ok], z[ok], self.intr)
+        self.kf_count = int(ok.sum())
+        self.kf_stamp_ns = stamp_ns
+        self.T_kf_prev = np.eye(4)
+        self.R_kf_prev_gyro = np.eye(3)
+        self.keyframes += 1
+
+    # -- the step -------------------------------------------------------------------------
+    def step(self, color_or_gray: np.ndarray, depth_m: np.ndarray, stamp_ns: int,
+             R_prev_cur_gyro: np.ndarray | None = None, gyro_rate_radps: float = 0.0) -> FlowResult:
+        gray = to_gray(color_or_gray)
+        cfg = self.cfg
+        if self.prev_gray is None:
+            self._new_keyframe(gray, depth_m, stamp_ns, np.zeros((0, 2), np.float32))
+            self._remember(gray, depth_m, stamp_ns)
+            return FlowResult(True, np.eye(4), 0.0, 0, len(self.tracks), "first frame")
+        dt_s = max((stamp_ns - self.prev_stamp_ns) * 1e-9, 1e-3)
+        if self.mode == "paper" and gyro_rate_radps > cfg.max_rotation_radps:
+            # the paper: a fast head rotation fakes distance; reset and rescan
+            self.resets += 1
+            R = R_prev_cur_gyro if R_prev_cur_gyro is not None else np.eye(3)
+            self._new_keyframe(gray, depth_m, stamp_ns, np.zeros((0, 2), np.float32))
+            self._remember(gray, depth_m, stamp_ns)
+            return FlowResult(False, se3.make(R, np.zeros(3)), 0.0, 0, 0, "fast rotation: tracks reset", "paper")
+
+        tracked, good = self._track(gray, R_prev_cur_gyro)
+        if self.mode == "paper":
+            res = self._paper_step(tracked, good, R_prev_cur_gyro, dt_s)
+        else:
+            res = self._pnp_step(tracked, good, depth_m, dt_s, R_prev_cur_gyro)
+            if not res.ok or res.confidence < cfg.flow_min_confidence:
+                # weak or lost track (a wide baseline, a fast turn): try descriptors, keep the better
+                fallback = self._orb_step(gray, depth_m, dt_s)
+                if fallback is not None and (not res.ok or fallback.inliers > res.inliers):
+                    res = fallback
+        # rescan / new keyframe when too few points remain or after a fallback
+        alive = int(good.sum())
+        if res.source == "orb" or not res.ok or alive < max(cfg.min_points, cfg.keyframe_min_ratio * self.kf_count):
+            keep = tracked[good] if res.ok and res.source != "orb" else np.zeros((0, 2), np.float32)
+            self._new_keyframe(gray, depth_m, stamp_ns, keep)
+        self._remember(gray, depth_m, stamp_ns)
+        return res
+
+    def _remember(self, gray, depth, stamp_ns) -> None:
+        self.prev_gray, self.prev_depth, self.prev_stamp_ns = gray, depth, stamp_ns
+
+    def _track(self, gray: np.ndarray, R_prev_cur: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.cfg
+        if len(self.tracks) == 0:
+            return self.tracks, np.zeros(0, bool)
+        p0 = self.tracks.reshape(-1, 1, 2)
+        lk = dict(winSize=(cfg.lk_window_px, cfg.lk_window_px), maxLevel=cfg.lk_levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+        if R_prev_cur is not None:
+            guess = rotate_pixels(self.tracks, R_prev_cur.T, self.intr).astype(np.float32).reshape(-1, 1, 2)
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, guess.copy(),
+                                                 flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        else:
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, None, **lk)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, p0.copy(),
+                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
+        p1 = p1.reshape(-1, 2)
+        h, w = gray.shape
+        inside = (p1[:, 0] >= 0) & (p1[:, 0] < w) & (p1[:, 1] >= 0) & (p1[:, 1] < h)
+        good = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < cfg.fb_max_px) & inside
+        return p1, good
+
+    def _keep(self, tracked: np.ndarray, keep: np.ndarray) -> None:
+        self.tracks = tracked[keep]
+        self.kf_P = self.kf_P[keep]
+        self.kf_uv = self.kf_uv[keep]
+
+    def _confidence(self, inliers: int, total: int) -> float:
+        if total <= 0:
+            return 0.0
+        return float(min(1.0, inliers / FULL_CONFIDENCE_INLIERS) * math.sqrt(inliers / total))
+
+    def _pnp_step(self, tracked, good, depth_m, dt_s, R_prev_cur_gyro) -> FlowResult:
+        cfg = self.cfg
+        n_good = int(good.sum())
+        if n_good < cfg.min_inliers:
+            return FlowResult(False, None, 0.0, 0, n_good, f"only {n_good} tracks survived the flow")
+        P, p = self.kf_P[good], tracked[good]
+        T_guess = None
+        T_cur_kf, inl = pnp_ransac(P, p, self.intr, cfg.ransac_reproj_px, T_guess)
+        if T_cur_kf is None or inl.sum() < cfg.min_inliers:
+            return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "PnP found no consistent motion")
+        z_now = sample_depth(depth_m, p, cfg.min_depth_m, cfg.max_depth_m)
+        # speed gate: a point whose depth now disagrees with the motion by more than a walker could
+        # move since the keyframe is on a dynamic body
+        dt_kf = max((self.prev_stamp_ns + dt_s * 1e9 - self.kf_stamp_ns) * 1e-9, dt_s)
+        X = P @ T_cur_kf[:3, :3].T + T_cur_kf[:3, 3]
+        gate = cfg.max_walk_speed_mps * dt_kf + 3 * depth_sigma_m(X[:, 2])
+        dynamic = (z_now > 0) & (np.abs(X[:, 2] - z_now) > gate)
+        inl &= ~dynamic
+        if inl.sum() < cfg.min_inliers:
+            return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "too few static points (dynamic scene)")
+        if cfg.refine_depth:
+            T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr)
+        T_kf_cur = se3.inv(T_cur_kf)
+        T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
+        self.T_kf_prev = T_kf_cur
+        # keep the inliers as tracks; outliers are reported (dynamic mask material)
+        idx = np.flatnonzero(good)
+        keep = np.zeros(len(tracked), bool)
+        keep[idx[inl]] = True
+        outliers = tracked[good][~inl]
+        self._keep(tracked, keep)
+        n_inl = int(inl.sum())
+        return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers)
+
+    def _orb_step(self, gray, depth_m, dt_s) -> FlowResult | None:
+        """Descriptor matching previous -> current frame when flow has lost the track."""
+        cfg = self.cfg
+        k0, d0 = self.orb.detectAndCompute(self.prev_gray, None)
+        k1, d1 = self.orb.detectAndCompute(gray, None)
+        if d0 is None or d1 is None or len(k0) < cfg.min_inliers or len(k1) < cfg.min_inliers:
+            return None
+        pairs = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(d0, d1, k=2)
+        good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < cfg.orb_ratio * m[1].distance]
+        if len(good) < cfg.min_inliers:
+            return None
+        p0 = np.float32([k0[m.queryIdx].pt for m in good])
+        p1 = np.float32([k1[m.trainIdx].pt for m in good])
+        z0 = sample_depth(self.prev_depth, p0, cfg.min_depth_m, cfg.max_depth_m)
+        ok = z0 > 0
+        if ok.sum() < cfg.min_inliers:
+            return None
+        P = backproject(p0[ok], z0[ok], self.intr)
+        T_cur_prev, inl = pnp_ransac(P, p1[ok], self.intr, cfg.ransac_reproj_px)
+        if T_cur_prev is None or inl.sum() < cfg.min_inliers:
+            return None
+        if cfg.refine_depth:
+            z1 = sample_depth(depth_m, p1[ok], cfg.min_depth_m, cfg.max_depth_m)
+            T_cur_prev = refine_with_depth(T_cur_prev, P[inl], p1[ok][inl], z1[inl], self.intr)
+        n_inl = int(inl.sum())
+        # a fallback result is less certain than a tracked one (weaker geometry, wider baseline)
+        conf = 0.8 * self._confidence(n_inl, int(ok.sum()))
+        return FlowResult(True, se3.inv(T_cur_prev), conf, n_inl, int(ok.sum()), "flow lost: ORB matching", "orb")
+
+    def _paper_rotate_only(self, R_kf_cur: np.ndarray) -> None:
+        self.T_kf_prev = se3.make(R_kf_cur, self.T_kf_prev[:3, 3])
+        self.R_kf_prev_gyro = R_kf_cur
+
+    def _paper_step(self, tracked, good, R_prev_cur_gyro, dt_s) -> FlowResult:
+        cfg = self.cfg
+        R_step = R_prev_cur_gyro if R_prev_cur_gyro is not None else np.eye(3)
+        R_kf_cur = self.R_kf_prev_gyro @ R_step
+        n_good = int(good.sum())
+        if n_good < cfg.min_points:
+            self._paper_rotate_only(R_kf_cur)
+            return FlowResult(False, se3.make(R_step, np.zeros(3)), 0.0, 0, n_good,
+                              f"only {n_good} tracks: rescan", "paper")
+        # remove the head rotation: where the track would be had the camera kept the keyframe's attitude
+        p = rotate_pixels(tracked[good], R_kf_cur, self.intr)
+        y_old = self.kf_uv[good][:, 1] - self.intr.cy
+        y_new = p[:, 1] - self.intr.cy
+        z_old = self.kf_P[good][:, 2]
+        usable = (np.abs(y_old) > PAPER_MIN_OFFSET_PX) & (np.sign(y_old) == np.sign(y_new)) & (np.abs(y_new) > 1.0)
+        if usable.sum() < 2:  # the paper: at least 2 points or rescan
+            self._paper_rotate_only(R_kf_cur)
+            return FlowResult(False, se3.make(R_step, np.zeros(3)), 0.0, 0, n_good, "too few usable points", "paper")
+        z_new = z_old[usable] * (y_old[usable] / y_new[usable]) * cfg.paper_factor
+        moved = z_old[usable] - z_new
+        # drop jumps: points further than 3 MAD from the median (salt-and-pepper)
+        med = float(np.median(moved))
+        mad = float(np.median(np.abs(moved - med))) + 1e-6
+        keep = np.abs(moved - med) < 3 * 1.4826 * mad
+        forward_m = float(np.mean(moved[keep])) if keep.any() else med
+        T_kf_cur = se3.make(R_kf_cur, R_kf_cur @ np.zeros(3))
+        T_kf_cur[:3, 3] = [0.0, 0.0, forward_m]
+        T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
+        speed = float(np.linalg.norm(T_prev_cur[:3, 3])) / dt_s
+        if speed > cfg.max_walk_speed_mps:
+            self._paper_rotate_only(R_kf_cur)
+            return FlowResult(False, se3.make(R_step, np.zeros(3)), 0.0, int(keep.sum()), n_good,
+                              f"implausible speed {speed:.1f} m/s (dynamic)", "paper")
+        self.T_kf_prev = T_kf_cur
+        self.R_kf_prev_gyro = R_kf_cur
+        self._keep(tracked, good)
+        n = int(keep.sum())
+        return FlowResult(True, T_prev_cur, self._confidence(n, n_good), n, n_good, "ok", "paper")

@@ -1,0 +1,213 @@
+"""The automatic choice (paper V-VII, conclusion) and the pose/distance/heading bookkeeping.
+
+Per frame, ``auto``:
+
+1. the IMU gives the rotation since the last frame (gyro) and gravity (roll/pitch);
+2. method 2 (tracked features, PnP) runs on every frame; it is used when its confidence (inlier
+   count and share) clears ``flow_min_confidence``: it is the only full 6-DoF estimate;
+3. otherwise method 1 (X-shape) when a smooth static wall is in range, with the gyro's rotation;
+4. otherwise method 3 (whole-frame fit), run only then (it costs more), with the gyro's roll;
+5. otherwise nothing is trusted: the rotation still comes from the gyro, the position does not move
+   and the pose is published with ``valid = false`` and the reason (dark, blank wall too close,
+   everything moving...).
+
+The attitude's roll/pitch is pulled toward the IMU's gravity a little every frame (drift of the
+visual rotation cannot tilt the world). While the IMU says the wearer stands still and the visual
+step is tiny, the step is zero. The walked distance grows in horizontal chords of
+``distance_anchor_m``, so jitter while standing does not add up.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.odometry import pose as se3
+from services.odometry.config import OdometryConfig
+from services.odometry.fit import FrameFit, pitch_yaw_from_rotation, roll_from_rotation
+from services.odometry.flow import FlowOdometry, to_gray
+from services.odometry.imu import AttitudeFilter, align_tilt
+from services.odometry.inputs import Intrinsics
+from services.odometry.xshape import XShapeOdometry
+
+log = logging.getLogger(__name__)
+
+#: Below this the visual step counts as "not moving" when the IMU also says still (m per frame).
+STILL_STEP_M = 0.01
+#: Image mean below this (grey levels) is darkness: no visual method is trusted.
+DARK_MEAN_GRAY = 12.0
+#: Share of pixels with depth under which the frame is "blank / too close" for every method.
+MIN_DEPTH_SHARE = 0.05
+
+
+@dataclass
+class Estimate:
+    stamp_ns: int
+    T_w_c: np.ndarray
+    distance_m: float
+    heading_deg: float
+    method: str
+    reason: str
+    confidence: float
+    valid: bool
+    step_m: float
+    speed_mps: float | None
+    ms: float
+    mask: np.ndarray | None = None
+
+
+class DistanceMeter:
+    """Walked distance: horizontal chords between anchors at least ``anchor_m`` apart (world y is down)."""
+
+    def __init__(self, anchor_m: float):
+        self.anchor_m = anchor_m
+        self.anchor: np.ndarray | None = None
+        self.total_m = 0.0
+
+    def update(self, position_m: np.ndarray) -> float:
+        p = np.asarray(position_m, float)[[0, 2]]
+        if self.anchor is None:
+            self.anchor = p
+            return 0.0
+        d = float(np.linalg.norm(p - self.anchor))
+        if d >= self.anchor_m:
+            self.total_m += d
+            self.anchor = p
+            d = 0.0
+        return self.total_m + d
+
+
+@dataclass
+class Odometer:
+    intr: Intrinsics
+    cfg: OdometryConfig = field(default_factory=OdometryConfig)
+    method: str = ""
+
+    def __post_init__(self) -> None:
+        self.method = self.method or self.cfg.method
+        self.flow = FlowOdometry(self.intr, self.cfg, "paper" if self.method == "paper-flow" else "pnp")
+        self.fit = FrameFit(self.intr, self.cfg)
+        self.xshape = XShapeOdometry(self.intr, self.cfg)
+        self.attitude = AttitudeFilter()
+        self.T_w_c: np.ndarray | None = None
+        self.meter = DistanceMeter(self.cfg.distance_anchor_m)
+        self.chosen: Counter = Counter()
+        self.prev_stamp_ns: int | None = None
+        self.still_since_ns: int | None = None
+        self.speed_hist: deque = deque(maxlen=10)
+        self.frames = 0
+        self.invalid = 0
+
+    # -----------------------------------------------------------------------------------------
+    def process(self, color_bgr: np.ndarray, depth_m: np.ndarray, stamp_ns: int, imu=(), want_mask: bool = False) -> Estimate:
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        imu = list(imu)
+        R_gyro: np.ndarray | None = None
+        has_gyro = any(s[2] is not None for s in imu)
+        if imu:
+            R_batch = self.attitude.update(imu)
+            R_gyro = R_batch if has_gyro else None
+        att = self.attitude.state()
+        gray = to_gray(color_bgr)
+        first = self.T_w_c is None
+        if first:
+            R0 = att.R_w_c if att is not None else np.eye(3)
+            self.T_w_c = se3.make(R0, np.zeros(3))
+        dt_s = 1.0 / 30 if self.prev_stamp_ns is None else max((stamp_ns - self.prev_stamp_ns) * 1e-9, 1e-3)
+
+        step, method, reason, conf, ok, mask = self._choose(gray, depth_m, stamp_ns, R_gyro, att, first, want_mask)
+        # standing still: zero-velocity when the IMU is still and the visual step is tiny
+        if att is not None and att.still and step is not None and np.linalg.norm(step[:3, 3]) < STILL_STEP_M:
+            step = step.copy()
+            step[:3, 3] = 0.0
+        if step is None:
+            step = se3.make(R_gyro if R_gyro is not None else np.eye(3), np.zeros(3))
+        T = self.T_w_c @ step
+        if att is not None:
+            T[:3, :3] = align_tilt(T[:3, :3], att.R_w_c, cfg.tilt_gain)
+        u, _, vt = np.linalg.svd(T[:3, :3])
+        T[:3, :3] = u @ vt
+        self.T_w_c = T
+        step_m = float(np.linalg.norm(step[:3, 3]))
+        distance = self.meter.update(T[:3, 3])
+        self.speed_hist.append(step_m / dt_s)
+        self.prev_stamp_ns = stamp_ns
+        self.frames += 1
+        self.chosen[method] += 1
+        if not ok:
+            self.invalid += 1
+        ms = (time.perf_counter() - t0) * 1e3
+        return Estimate(stamp_ns, T.copy(), distance, se3.heading_deg(T[:3, :3]), method, reason,
+                        float(np.clip(conf, 0.0, 1.0)), bool(ok), step_m,
+                        float(np.median(self.speed_hist)) if not first else None, ms, mask)
+
+    # -----------------------------------------------------------------------------------------
+    def _choose(self, gray, depth_m, stamp_ns, R_gyro, att, first, want_mask):
+        """(step or None, method, reason, confidence, valid, mask)."""
+        cfg = self.cfg
+        m = self.method
+        roll = roll_from_rotation(R_gyro) if R_gyro is not None else 0.0
+        prior = pitch_yaw_from_rotation(R_gyro) if R_gyro is not None else (0.0, 0.0)
+        rate = att.gyro_rate_radps if att is not None else 0.0
+        if first:
+            self.flow.step(gray, depth_m, stamp_ns, R_gyro, rate)
+            self.fit.remember(gray, depth_m)
+            self.xshape.step(depth_m, stamp_ns, R_gyro)
+            return np.eye(4), m if m != "auto" else "start", "first frame", 1.0, True, None
+        if m in ("flow", "paper-flow"):
+            r = self.flow.step(gray, depth_m, stamp_ns, R_gyro, rate)
+            return (r.T_prev_cur if r.ok else None), m, r.reason, r.confidence, r.ok, None
+        if m == "fit":
+            r = self.fit.step(gray, depth_m, roll, prior, want_mask=want_mask)
+            step = r.T_prev_cur if r.ok else None
+            if step is not None and R_gyro is not None:
+                step = se3.make(R_gyro, step[:3, 3])  # the gyro's rotation is better than the fitted shift
+            return step, m, r.reason, r.confidence, r.ok, r.mask
+        if m == "xshape":
+            r = self.xshape.step(depth_m, stamp_ns, R_gyro)
+            return (r.T_prev_cur if r.ok else None), m, r.reason, r.confidence, r.ok, None
+
+        # ---- auto ----
+        mean = float(gray.mean())
+        depth_share = float(np.mean((depth_m >= cfg.min_depth_m) & (depth_m <= cfg.max_depth_m)))
+        fl = self.flow.step(gray, depth_m, stamp_ns, R_gyro, rate)
+        xs = self.xshape.step(depth_m, stamp_ns, R_gyro)
+        if mean < DARK_MEAN_GRAY and not xs.ok:
+            self.fit.remember(gray, depth_m)
+            return None, "none", f"too dark to see (mean grey {mean:.0f})", 0.0, False, None
+        if fl.ok and fl.confidence >= cfg.flow_min_confidence:
+            mask = None
+            if want_mask:
+                r3 = self.fit.step(gray, depth_m, roll, prior, want_mask=True)
+                mask = r3.mask
+            else:
+                self.fit.remember(gray, depth_m)
+            return fl.T_prev_cur, "flow", f"{fl.inliers} tracked points agree ({fl.source})", fl.confidence, True, mask
+        if xs.ok:
+            self.fit.remember(gray, depth_m)
+            return xs.T_prev_cur, "xshape", f"wall at {xs.wall.mean_depth_m:.1f} m; flow: {fl.reason}", \
+                xs.confidence, True, None
+        if depth_share < MIN_DEPTH_SHARE:
+            self.fit.remember(gray, depth_m)
+            return None, "none", f"no depth ({depth_share:.0%} of pixels): too close or blank", 0.0, False, None
+        r3 = self.fit.step(gray, depth_m, roll, prior, want_mask=want_mask)
+        if r3.ok:
+            step = r3.T_prev_cur
+            if R_gyro is not None:
+                step = se3.make(R_gyro, step[:3, 3])
+            return step, "fit", f"whole-frame fit; flow: {fl.reason}; wall: {xs.reason}", r3.confidence, True, r3.mask
+        if fl.ok:  # weak but the only thing that agrees with itself
+            return fl.T_prev_cur, "flow", f"weak: only {fl.inliers} points", fl.confidence, fl.confidence > 0.1, None
+        return None, "none", f"nothing to trust: flow: {fl.reason}; wall: {xs.reason}; fit: {r3.reason}", 0.0, False, r3.mask
+
+    def summary(self) -> dict:
+        return {"frames": self.frames, "invalid": self.invalid, "methods_chosen": dict(self.chosen)}
+
+
+__all__ = ["Odometer", "Estimate", "DistanceMeter", "math"]

@@ -1,0 +1,175 @@
+"""Attitude from the IMU: gyro integration, tilt from the accelerometer, a complementary filter.
+
+Frames: the IMU samples are in the camera optical frame (x right, y down, z forward); at rest the
+accelerometer reads the specific force, about (0, -9.81, 0) for a level camera, so the measured
+vector points *up*. The world frame is gravity aligned with y down and, at start, the camera's
+forward direction as z (zero yaw): ``R_w_c`` maps camera vectors into it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from services.odometry.pose import exp_so3, skew
+
+GRAVITY_MPS2 = 9.81
+#: The accelerometer is trusted for tilt only while |a| is within this of g (not during a jolt).
+ACCEL_TRUST_MPS2 = 1.5
+#: A gyro sample further apart than this from the previous one is a gap: not integrated across.
+MAX_GYRO_GAP_S = 0.1
+
+
+def tilt_from_accel(accel: Sequence[float]) -> np.ndarray:
+    """R_w_c with zero yaw whose world y axis is along gravity, from one accelerometer reading."""
+    a = np.asarray(accel, float)
+    n = np.linalg.norm(a)
+    if n < 1e-6:
+        return np.eye(3)
+    down_c = -a / n  # gravity direction in the camera frame
+    # Build R_w_c: world y = down. Choose world z as camera z projected onto the horizontal plane.
+    z_c = np.array([0.0, 0.0, 1.0])
+    fwd = z_c - down_c * float(down_c @ z_c)
+    if np.linalg.norm(fwd) < 1e-6:  # looking straight down/up: use camera x for the yaw reference
+        fwd = np.cross(np.array([1.0, 0.0, 0.0]), down_c)
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(down_c, fwd)
+    # Rows are the world axes expressed in camera coordinates: R_w_c = [x_w; y_w; z_w] (as rows).
+    return np.vstack([right, down_c, fwd])
+
+
+def integrate_gyro(samples: Iterable[tuple[int, Sequence[float]]], t0_ns: int | None = None,
+                   t1_ns: int | None = None, bias: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
+    """R_prev_cur from gyro samples (stamp_ns, rad/s), each held constant until the next one.
+
+    ``t0_ns``/``t1_ns`` bound the interval (the previous and current frame stamps) where known.
+    """
+    b = np.asarray(bias, float)
+    pts = [(int(s), np.asarray(g, float) - b) for s, g in samples if g is not None]
+    R = np.eye(3)
+    if not pts:
+        return R
+    pts.sort(key=lambda p: p[0])
+    start = t0_ns if t0_ns is not None else pts[0][0]
+    for i, (s, g) in enumerate(pts):
+        t_a = max(s, start) if i > 0 else start
+        t_b = pts[i + 1][0] if i + 1 < len(pts) else (t1_ns if t1_ns is not None else s)
+        dt = (t_b - t_a) * 1e-9
+        if dt <= 0 or dt > MAX_GYRO_GAP_S:
+            continue
+        R = R @ exp_so3(g * dt)
+    return R
+
+
+@dataclass
+class ImuState:
+    R_w_c: np.ndarray
+    still: bool
+    gyro_rate_radps: float
+    samples: int
+
+
+class AttitudeFilter:
+    """Complementary filter: gyro for fast rotation, accelerometer to pull roll/pitch back.
+
+    ``gain`` is the fraction of the tilt error corrected per second (yaw is never touched by the
+    accelerometer). A gyro bias is learnt while the device is still.
+    """
+
+    def __init__(self, gain_per_s: float = 0.5, still_gyro_radps: float = 0.05, still_accel_mps2: float = 0.3,
+                 bias_rate: float = 0.02):
+        self.gain_per_s = gain_per_s
+        self.still_gyro_radps = still_gyro_radps
+        self.still_accel_mps2 = still_accel_mps2
+        self.bias_rate = bias_rate
+        self.R_w_c: np.ndarray | None = None
+        self.bias = np.zeros(3)
+        self.last_ns: int | None = None
+        self.last_gyro: np.ndarray | None = None
+        self.still = False
+        self.rate = 0.0
+        self.count = 0
+
+    def update(self, samples: Iterable[tuple[int, Sequence[float] | None, Sequence[float] | None]]) -> np.ndarray:
+        """Feed (stamp_ns, accel or None, gyro or None) in time order; returns R_prev_cur of the batch."""
+        R_batch = np.eye(3)
+        for stamp, acc, gyr in samples:
+            stamp = int(stamp)
+            self.count += 1
+            if self.R_w_c is None:
+                if acc is None:
+                    continue
+                self.R_w_c = tilt_from_accel(acc)
+                self.last_ns = stamp
+                self.last_gyro = None if gyr is None else np.asarray(gyr, float)
+                continue
+            if gyr is not None:
+                g = np.asarray(gyr, float)
+                if self.last_ns is not None and self.last_gyro is not None:
+                    dt = (stamp - self.last_ns) * 1e-9
+                    if 0 < dt <= MAX_GYRO_GAP_S:
+                        dR = exp_so3((self.last_gyro - self.bias) * dt)
+                        self.R_w_c = self.R_w_c @ dR
+                        R_batch = R_batch @ dR
+                self.last_gyro = g
+                self.last_ns = stamp
+                self.rate = float(np.linalg.norm(g - self.bias))
+            if acc is not None:
+                self._correct_tilt(np.asarray(acc, float), gyr)
+        if self.R_w_c is not None:
+            u, _, vt = np.linalg.svd(self.R_w_c)  # keep it a rotation
+            self.R_w_c = u @ vt
+        return R_batch
+
+    def _correct_tilt(self, a: np.ndarray, gyr) -> None:
+        n = float(np.linalg.norm(a))
+        if abs(n - GRAVITY_MPS2) > ACCEL_TRUST_MPS2:
+            return
+        down_meas_w = self.R_w_c @ (-a / n)
+        target = np.array([0.0, 1.0, 0.0])
+        axis = np.cross(down_meas_w, target)
+        s = float(np.linalg.norm(axis))
+        if s < 1e-9:
+            return
+        angle = math.atan2(s, float(down_meas_w @ target))
+        # samples arrive at ~200-400 Hz; scale the per-second gain per sample with the nominal rate
+        step = min(1.0, self.gain_per_s / NOMINAL_IMU_HZ)
+        self.R_w_c = exp_so3(axis / s * angle * step) @ self.R_w_c
+        still = abs(n - GRAVITY_MPS2) < self.still_accel_mps2 and self.rate < self.still_gyro_radps
+        self.still = still
+        if still and gyr is not None:
+            self.bias = (1 - self.bias_rate) * self.bias + self.bias_rate * np.asarray(gyr, float)
+
+    def state(self) -> ImuState | None:
+        if self.R_w_c is None:
+            return None
+        return ImuState(self.R_w_c.copy(), self.still, self.rate, self.count)
+
+
+#: The nominal IMU sample rate the per-sample tilt gain is derived from (D455 gyro 200 or 400 Hz).
+NOMINAL_IMU_HZ = 200.0
+
+
+def tilt_error_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Angle between the gravity directions (world y) seen by two attitudes."""
+    ya, yb = R_a.T[:, 1], R_b.T[:, 1]
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(ya @ yb)))))
+
+
+def align_tilt(R_w_c: np.ndarray, R_imu_w_c: np.ndarray, fraction: float) -> np.ndarray:
+    """Move ``R_w_c``'s roll/pitch a ``fraction`` of the way to the IMU's, keeping its yaw."""
+    down_c = R_imu_w_c.T @ np.array([0.0, 1.0, 0.0])  # gravity in camera per the IMU
+    down_w = R_w_c @ down_c  # ... seen through the visual attitude
+    target = np.array([0.0, 1.0, 0.0])
+    axis = np.cross(down_w, target)
+    s = float(np.linalg.norm(axis))
+    if s < 1e-12:
+        return R_w_c
+    angle = math.atan2(s, float(down_w @ target))
+    return exp_so3(axis / s * angle * fraction) @ R_w_c
+
+
+__all__ = ["AttitudeFilter", "integrate_gyro", "tilt_from_accel", "align_tilt", "tilt_error_deg", "skew"]

@@ -1,0 +1,138 @@
+"""Each method on small ray-cast scenes with a known camera motion."""
+
+import math
+
+import numpy as np
+import pytest
+
+from services.odometry import pose as se3
+from services.odometry.config import OdometryConfig
+from services.odometry.fit import FrameFit
+from services.odometry.flow import FlowOdometry
+from services.odometry.synth import Plane, Scene, default_intrinsics, room
+from services.odometry.xshape import XShapeOdometry
+
+FRAME_NS = 33_333_333
+
+
+@pytest.fixture(scope="module")
+def corridor():
+    intr = default_intrinsics(320, 240)
+    return intr, Scene(room(seed=3), intr)
+
+
+def _motion(forward_m=0.04, yaw_deg=1.0, pitch_deg=0.5, side_m=0.005):
+    return se3.make(se3.exp_so3([math.radians(pitch_deg), math.radians(yaw_deg), 0.0]), [side_m, 0.0, forward_m])
+
+
+def test_flow_pnp_recovers_6dof_step(corridor):
+    intr, scene = corridor
+    T1 = _motion()
+    c0, d0 = scene.render(np.eye(4))
+    c1, d1 = scene.render(T1)
+    fo = FlowOdometry(intr, OdometryConfig())
+    fo.step(c0, d0, 0)
+    r = fo.step(c1, d1, FRAME_NS)
+    assert r.ok and r.source == "flow"
+    t_err, r_err = se3.relative_error(np.eye(4), r.T_prev_cur, np.eye(4), T1)
+    assert t_err < 0.004 and r_err < 0.1
+
+
+def test_flow_falls_back_to_descriptors_on_a_wide_baseline(corridor):
+    intr, scene = corridor
+    T1 = se3.make(se3.exp_so3([0.0, math.radians(15), 0.0]), [0.1, 0.0, 0.4])
+    c0, d0 = scene.render(np.eye(4))
+    c1, d1 = scene.render(T1)
+    fo = FlowOdometry(intr, OdometryConfig())
+    fo.step(c0, d0, 0)
+    r = fo.step(c1, d1, int(1e9))
+    assert r.ok
+    t_err, r_err = se3.relative_error(np.eye(4), r.T_prev_cur, np.eye(4), T1)
+    assert t_err < 0.02 and r_err < 0.5
+
+
+def test_flow_paper_mode_forward_with_gyro(corridor):
+    intr, scene = corridor
+    T1 = _motion(forward_m=0.05, yaw_deg=1.0, pitch_deg=0.0, side_m=0.0)
+    c0, d0 = scene.render(np.eye(4))
+    c1, d1 = scene.render(T1)
+    fo = FlowOdometry(intr, OdometryConfig(), mode="paper")
+    fo.step(c0, d0, 0)
+    r = fo.step(c1, d1, FRAME_NS, R_prev_cur_gyro=T1[:3, :3])
+    assert r.ok
+    assert abs(r.T_prev_cur[2, 3] - 0.05) < 0.01
+
+
+def test_flow_refuses_a_textureless_view():
+    intr = default_intrinsics(320, 240)
+    c = np.full((240, 320, 3), 128, np.uint8)
+    d = np.full((240, 320), 2.0, np.float32)
+    fo = FlowOdometry(intr, OdometryConfig())
+    fo.step(c, d, 0)
+    r = fo.step(c, d, FRAME_NS)
+    assert not r.ok
+
+
+def test_flow_ignores_a_moving_body(corridor):
+    intr, _ = corridor
+    # a textured panel (a person-sized minority of the view) crossing in front, moving 1.5 m/s sideways, over the static corridor
+    planes = room(seed=3) + [Plane((0.0, 0.0, -1.0), -2.0, 77, speed_mps=(1.5, 0.0, 0.0), extent=(-0.3, 0.3, -0.5, 0.4))]
+    scene = Scene(planes, intr)
+    T1 = _motion()
+    c0, d0 = scene.render(np.eye(4), 0.0)
+    c1, d1 = scene.render(T1, FRAME_NS * 1e-9)
+    fo = FlowOdometry(intr, OdometryConfig())
+    fo.step(c0, d0, 0)
+    r = fo.step(c1, d1, FRAME_NS)
+    assert r.ok
+    t_err, r_err = se3.relative_error(np.eye(4), r.T_prev_cur, np.eye(4), T1)
+    assert t_err < 0.006 and r_err < 0.15
+
+
+def test_fit_finds_zoom_and_shift_metric_from_depth(corridor):
+    intr, scene = corridor
+    T1 = _motion(forward_m=0.05, yaw_deg=0.8, pitch_deg=-0.5, side_m=0.0)
+    c0, d0 = scene.render(np.eye(4))
+    c1, d1 = scene.render(T1)
+    ff = FrameFit(intr, OdometryConfig())
+    ff.step(c0, d0)
+    r = ff.step(c1, d1, roll_rad=0.0, want_mask=True)
+    assert r.ok
+    assert abs(r.forward_m - 0.05) < 0.008
+    assert abs(math.degrees(r.yaw_rad) - 0.8) < 0.15 and abs(math.degrees(r.pitch_rad) + 0.5) < 0.15
+    assert r.mask.shape == (240, 320) and r.mask.mean() / 255 < 0.05
+
+
+def test_fit_mask_marks_the_moving_object(corridor):
+    intr, _ = corridor
+    planes = room(seed=3) + [Plane((0.0, 0.0, -1.0), -2.5, 78, speed_mps=(1.2, 0.0, 0.0), extent=(-0.4, 0.4, -0.8, 0.6))]
+    scene = Scene(planes, intr)
+    T1 = _motion(forward_m=0.03, yaw_deg=0.0, pitch_deg=0.0, side_m=0.0)
+    c0, d0 = scene.render(np.eye(4), 0.0)
+    c1, d1 = scene.render(T1, 0.05)
+    ff = FrameFit(intr, OdometryConfig())
+    ff.step(c0, d0)
+    r = ff.step(c1, d1, want_mask=True)
+    mask = r.mask > 0
+    panel = (d0 > 0) & (d0 < 2.6)  # pixels of the moving panel in the old frame
+    assert mask[panel].mean() > 3 * max(mask[~panel].mean(), 0.01)
+
+
+def test_xshape_wall_forward_and_rejections():
+    intr = default_intrinsics(320, 240)
+    wall = [Plane((0.0, 0.0, -1.0), -3.0, 5)]
+    scene = Scene(wall, intr)
+    xs = XShapeOdometry(intr, OdometryConfig())
+    _, d0 = scene.render(np.eye(4))
+    _, d1 = scene.render(se3.make(np.eye(3), [0.0, 0.0, 0.06]))
+    xs.step(d0, 0)
+    r = xs.step(d1, FRAME_NS, R_prev_cur_gyro=np.eye(3))
+    assert r.ok and abs(r.forward_m - 0.06) < 0.005
+    # the wall jumps 0.3 m in one frame (9 m/s): a dynamic body, rejected
+    _, d2 = scene.render(se3.make(np.eye(3), [0.0, 0.0, 0.36]))
+    r = xs.step(d2, 2 * FRAME_NS)
+    assert not r.ok and "dynamic" in r.reason
+    # a corridor (floor, walls far away) is not a smooth block
+    _, dc = Scene(room(), intr).render(np.eye(4))
+    r = XShapeOdometry(intr, OdometryConfig()).step(dc, 0)
+    assert not r.ok and r.wall is None

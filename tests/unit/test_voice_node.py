@@ -1,0 +1,162 @@
+"""The voice node over FakeBus, silent TTS and a real-time null sink (no espeak, no speaker)."""
+
+import threading
+import time
+
+import pytest
+
+from schemas.messages import CrossingState, Hazard, Obstacles, ServiceHealth, SpeechRequest
+from services.voice.backends import NullSink, SilentBackend
+from services.voice.config import VoiceConfig
+from services.voice.node import VoiceNode
+from wayguide.bus import FakeBus, FakeNetwork
+from wayguide.node import StopFlag, header, run_forever
+
+
+class Harness:
+    def __init__(self, **cfg):
+        self.net = FakeNetwork()
+        self.bus = FakeBus("wg0", self.net)
+        self.peer = FakeBus("wg0", self.net)
+        self.events = []
+        self._lock = threading.Lock()
+        self.peer.subscribe("voice/event", self._on_event)
+        base = dict(watched=[], cooldown_s=5.0, heartbeat_timeout_s=0.6, startup_grace_s=30.0)
+        base.update(cfg)
+        self.cfg = VoiceConfig(**base)
+        self.stop = StopFlag()
+        self.node = VoiceNode(self.bus, self.cfg, SilentBackend(rate_wpm=175), NullSink(True), self.stop).start()
+        self.ticker = threading.Thread(target=run_forever, args=(self.stop, self.node.tick, 0.02), daemon=True)
+        self.ticker.start()
+
+    def _on_event(self, _k, msg):
+        with self._lock:
+            self.events.append(msg)
+
+    def request(self, rid, text, priority="normal", key=None, ttl=5.0, magnitude=None, stamp_ns=None):
+        self.peer.publish("voice/request", SpeechRequest(header(0, "test", stamp_ns), rid, text, priority, "test",
+                                                         key or rid, ttl, None, magnitude, "test"))
+
+    def wait(self, pred, timeout=3.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self._lock:
+                found = [e for e in self.events if pred(e)]
+            if found:
+                return found[0]
+            time.sleep(0.005)
+        with self._lock:
+            raise AssertionError(f"no such event; got {[(e.request_id, e.event, e.text) for e in self.events]}")
+
+    def close(self):
+        self.node.close()
+        self.stop.set()
+
+
+@pytest.fixture
+def h():
+    harness = Harness()
+    yield harness
+    harness.close()
+
+
+LONG = "You have walked twenty metres. Keep going straight ahead along the wall for a while longer."
+
+
+def test_urgent_cuts_off_normal(h):
+    h.request("n1", LONG, "normal")
+    h.wait(lambda e: e.request_id == "n1" and e.event == "started")
+    h.request("u1", "Stop. Step down ahead, one metre.", "urgent", key="drop")
+    cut = h.wait(lambda e: e.request_id == "n1" and e.event == "interrupted")
+    assert "u1" in cut.reason and cut.latency_ms is not None
+    st = h.wait(lambda e: e.request_id == "u1" and e.event == "started")
+    assert st.latency_ms is not None and st.latency_ms >= 0
+    fin = h.wait(lambda e: e.request_id == "u1" and e.event == "finished")
+    assert fin.duration_s > 0.5
+
+
+def test_cooldown_and_expiry_events(h):
+    h.request("a1", "Obstacle ahead, three metres.", key="obs", magnitude=3.0)
+    h.wait(lambda e: e.request_id == "a1" and e.event == "finished")
+    h.request("a2", "Obstacle ahead, two and a half metres.", key="obs", magnitude=2.5)
+    sup = h.wait(lambda e: e.request_id == "a2")
+    assert sup.event == "suppressed"
+    h.request("a3", "Obstacle ahead, one metre.", key="obs", magnitude=1.0)
+    assert h.wait(lambda e: e.request_id == "a3").event == "started"
+    old_ns = time.time_ns() - 10 * 10**9
+    h.request("old", "Old news.", key="old", ttl=1.0, stamp_ns=old_ns)
+    assert h.wait(lambda e: e.request_id == "old").event == "expired"
+
+
+def test_malformed_request_is_dropped_and_service_keeps_going(h):
+    h.peer.put_raw(h.peer.key("voice/request"), b"\x00not msgpack")
+    h.request("ok", "Still here.")
+    assert h.wait(lambda e: e.request_id == "ok").event == "started"
+    assert h.bus.stats.totals()["decode_errors"] == 1
+
+
+def test_watchdog_says_stopped_and_back():
+    h = Harness(watched=["obstacles"])
+    try:
+        token = h.peer.declare_alive("obstacles")
+        beat = {"on": True}
+
+        def heartbeat():
+            seq = 0
+            while not h.stop.is_set():
+                if beat["on"]:
+                    h.peer.publish("obstacles/health", ServiceHealth(header(seq, "obstacles"), "obstacles", "ok", "", {}, 0.1))
+                seq += 1
+                time.sleep(0.1)
+
+        threading.Thread(target=heartbeat, daemon=True).start()
+        time.sleep(0.3)
+        token.undeclare()
+        st = h.wait(lambda e: e.category == "watchdog" and e.event == "started")
+        assert st.text == "Warning: obstacle detection stopped." and st.priority == "urgent"
+        token = h.peer.declare_alive("obstacles")
+        back = h.wait(lambda e: e.category == "watchdog" and e.event == "started" and "back" in e.text)
+        assert back.text == "Obstacle detection is back."
+        # frozen: token stays, heartbeat stops
+        beat["on"] = False
+        h.wait(lambda e: e.category == "watchdog" and e.event == "started" and e.request_id != st.request_id
+               and "stopped" in e.text, timeout=3.0)
+        stopped = [e for e in h.events if e.category == "watchdog" and e.event == "started" and "stopped" in e.text]
+        assert len(stopped) == 2  # once per loss, not repeated
+    finally:
+        h.close()
+
+
+def _obstacles(distance_m, bearing, status="ok"):
+    hz = [Hazard("ahead", "obstacle", distance_m, bearing, 1.0, 0.9)] if distance_m is not None else []
+    return Obstacles(header(0, "camera"), hz, status, status == "ok", 1.2, 0.0, 0.0, 0.8)
+
+
+def test_hazard_tone_and_degraded_sensing(h):
+    stop = threading.Event()
+
+    def feed():
+        while not stop.is_set():
+            h.peer.publish("obstacles/hazards", _obstacles(1.2, -30.0))
+            time.sleep(0.03)
+
+    t = threading.Thread(target=feed, daemon=True)
+    t.start()
+    ev = h.wait(lambda e: e.event == "earcon" and e.text.startswith("hazard tone"))
+    assert "1.2 m" in ev.text and "bearing -30" in ev.reason
+    stop.set()
+    t.join()
+    h.wait(lambda e: e.event == "earcon" and e.text == "hazard tone off")
+    for _ in range(40):  # 1.2 s of "floor not in view"
+        h.peer.publish("obstacles/hazards", _obstacles(None, 0.0, "floor_not_in_view"))
+        time.sleep(0.03)
+    ev = h.wait(lambda e: e.category == "degraded" and e.event == "started")
+    assert ev.text == "Warning: obstacle detection: cannot see the floor."
+
+
+def test_crossing_unknown_earcon(h):
+    state = CrossingState(header(0, "crossroad"), "UNKNOWN", "vehicles beyond reliable range", True, "left",
+                          9.4, 8.5, 130.0, 35.0)
+    h.peer.publish("crossroad/state", state)
+    ev = h.wait(lambda e: e.event == "earcon" and e.text == "cannot judge tone")
+    assert "UNKNOWN" in ev.reason

@@ -1,0 +1,79 @@
+from services.voice.watchdog import Watchdog
+
+
+class Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def kinds(trs):
+    return [(t.service, t.kind) for t in trs]
+
+
+def up(w, clock, service="obstacles"):
+    w.on_alive(service, True)
+    w.on_health(service, "ok", "", 0.5)
+
+
+def test_token_loss_and_return_announced_once_each():
+    c = Clock()
+    w = Watchdog(["obstacles"], heartbeat_timeout_s=2.0, startup_grace_s=5.0, clock=c)
+    up(w, c)
+    assert w.poll() == []  # first up is silent
+    w.on_alive("obstacles", False)
+    assert kinds(w.poll()) == [("obstacles", "stopped")]
+    assert w.poll() == []  # once
+    c.t += 1.0
+    up(w, c)
+    assert kinds(w.poll()) == [("obstacles", "back")]
+    assert w.poll() == []
+
+
+def test_frozen_service_caught_by_heartbeat_timeout():
+    c = Clock()
+    w = Watchdog(["obstacles"], heartbeat_timeout_s=2.0, clock=c)
+    up(w, c)
+    w.poll()
+    c.t += 1.9
+    assert w.poll() == []
+    c.t += 0.2  # token still there, heartbeat 2.1 s old
+    trs = w.poll()
+    assert kinds(trs) == [("obstacles", "stopped")] and "heartbeat" in trs[0].reason
+    w.on_health("obstacles", "ok", "", 0.5)
+    assert kinds(w.poll()) == [("obstacles", "back")]
+
+
+def test_error_health_counts_as_down():
+    c = Clock()
+    w = Watchdog(["crossroad"], clock=c)
+    up(w, c, "crossroad")
+    w.poll()
+    w.on_health("crossroad", "error", "model missing", 0.5)
+    trs = w.poll()
+    assert kinds(trs) == [("crossroad", "stopped")] and "model missing" in trs[0].reason
+
+
+def test_never_started_is_announced_after_grace():
+    c = Clock()
+    w = Watchdog(["obstacles", "odometry"], startup_grace_s=5.0, clock=c)
+    up(w, c, "odometry")
+    c.t += 4.0
+    w.on_health("odometry", "ok", "", 0.5)
+    assert w.poll() == []
+    c.t += 1.5
+    w.on_health("odometry", "ok", "", 0.5)
+    assert kinds(w.poll()) == [("obstacles", "missing")]
+    assert w.poll() == []
+    up(w, c)
+    assert kinds(w.poll()) == [("obstacles", "back")]
+
+
+def test_unwatched_services_are_ignored():
+    c = Clock()
+    w = Watchdog(["obstacles"], clock=c)
+    w.on_alive("recorder", True)
+    w.on_health("recorder", "ok")
+    assert "recorder" not in w.states
