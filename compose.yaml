@@ -36,6 +36,11 @@ x-bus-env: &bus-env
   WAYGUIDE_CONFIG: /config/wayguide.toml
   WAYGUIDE_LOG_LEVEL: ${WG_LOG_LEVEL:-INFO}
 
+x-router-env: &router-env
+  WAYGUIDE_BUS_DEVICE: ${WG_DEVICE:-wg0}
+  WAYGUIDE_CONFIG: /config/wayguide.toml
+  WAYGUIDE_LOG_LEVEL: ${WG_LOG_LEVEL:-INFO}
+
 x-service: &service
   image: ${WG_IMAGE:-wayguide/wayguide:dev}
   # A crash (or a kill) is restarted; `docker stop` / `compose down` is not.
@@ -76,6 +81,8 @@ services:
     network_mode: "service:headset"
     depends_on: [headset]
     entrypoint: ["tini", "--", "python", "-m", "wayguide.deploy"]
+    # The router takes its endpoints from its zenoh config, not from the services' client settings.
+    environment: *router-env
     command: ["router", "--name", "router-headset", "--device", "${WG_DEVICE:-wg0}",
               "--zenoh-config", "${WG_ROUTER_HEADSET:-/certs/router-headset.json5}"]
     volumes:
@@ -84,7 +91,8 @@ services:
       - ./docker/zenoh:/zenoh:ro
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "wayguide.deploy", "health", "router-headset", "--timeout-s", "3"]
+      test: ["CMD", "python", "-m", "wayguide.deploy", "health", "router-headset", "--mode", "client",
+             "--connect", "tcp/127.0.0.1:7447", "--timeout-s", "3"]
       start_period: 20s
 
   capture:
@@ -133,6 +141,8 @@ services:
     network_mode: "service:beltpack"
     depends_on: [beltpack]
     entrypoint: ["tini", "--", "python", "-m", "wayguide.deploy"]
+    # The router takes its endpoints from its zenoh config, not from the services' client settings.
+    environment: *router-env
     command: ["router", "--name", "router-beltpack", "--device", "${WG_DEVICE:-wg0}",
               "--zenoh-config", "${WG_ROUTER_BELTPACK:-/certs/router-beltpack.json5}"]
     volumes:
@@ -141,7 +151,8 @@ services:
       - ./docker/zenoh:/zenoh:ro
     healthcheck:
       <<: *health
-      test: ["CMD", "python", "-m", "wayguide.deploy", "health", "router-beltpack", "--timeout-s", "3"]
+      test: ["CMD", "python", "-m", "wayguide.deploy", "health", "router-beltpack", "--mode", "client",
+             "--connect", "tcp/127.0.0.1:7447", "--timeout-s", "3"]
       start_period: 20s
 
   odometry:

@@ -64,6 +64,7 @@ JITTER_M = 0.01
 JITTER_DEG = 0.4
 #: A hazard counts as in view with at least this many visible pixels in the corridor.
 MIN_VISIBLE_PX = 150
+MIN_SIDE_PX = 10
 #: A detection matches the truth when its distance is within max(MATCH_ABS_M, MATCH_REL * d).
 MATCH_ABS_M = 0.35
 MATCH_REL = 0.15
@@ -209,7 +210,9 @@ def truth_for_frame(world: World, truth: dict, T: np.ndarray, depth: np.ndarray,
         esec = _sector_of(el, cfg)
     for k, name in enumerate(SECTOR_NAMES):
         inside = (sec == k) & (f > 0)
-        if inside.sum() < MIN_VISIBLE_PX:
+        # Recall is scored where the hazard is clearly in view ahead; any visible part of it in
+        # a sector makes a report there true (precision).
+        if inside.sum() < (MIN_VISIBLE_PX if name == "ahead" else MIN_SIDE_PX):
             continue
         if truth["edge_y"] is not None:
             ok = (esec == k) & (ef > 0)
@@ -231,7 +234,7 @@ def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbo
     for kind in TYPES + ("clear",):
         n_target = clear_frames if kind == "clear" else per_type
         rec = {"scenes": 0, "in_view": 0, "hit": 0, "hit_3m": 0, "n_3m": 0, "kind_ok": 0, "single_hit": 0,
-               "errors": [], "err_at_2m": [], "false_frames": 0, "reports": 0, "true_reports": 0, "misses": []}
+               "errors": [], "err_at_2m": [], "false_frames": 0, "reports": 0, "true_reports": 0, "misses": [], "false": []}
         attempts = 0
         while rec["in_view"] < n_target and attempts < n_target * 6:
             attempts += 1
@@ -275,6 +278,9 @@ def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbo
             if kind == "clear":
                 rec["in_view"] += 1
                 rec["false_frames"] += int(bool(reported))
+                if reported and len(rec["false"]) < 20:
+                    rec["false"].append({"scene_seed": scene_seed, "pitch": round(pitch, 1), "roll": round(roll, 1),
+                                         "reported": [(hz.sector, hz.kind, hz.distance_m, hz.height_m) for hz in reported]})
                 rec["reports"] += len(reported)
                 all_reports["fp"] += len(reported)
                 continue
@@ -296,6 +302,9 @@ def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbo
                 ok = dt is not None and GROUP[hz.kind] == want and \
                     abs(hz.distance_m - dt) <= max(MATCH_ABS_M, MATCH_REL * dt)
                 rec["true_reports"] += int(ok)
+                if not ok and len(rec["false"]) < 20:
+                    rec["false"].append({"scene_seed": scene_seed, "report": [hz.sector, hz.kind, hz.distance_m],
+                                         "truth": t_last})
                 all_reports["tp" if ok else "fp"] += 1
             if single:
                 rec["single_hit"] += 1
@@ -329,6 +338,7 @@ def summarize(per: dict, times: list[float], all_reports: dict) -> dict:
     for kind, rec in per.items():
         if kind == "clear":
             out["clear"] = {"frames": rec["in_view"], "false_hazard_frames": rec["false_frames"],
+                            "examples_false": rec["false"][:5],
                             "false_hazard_frames_pct": _pct(rec["false_frames"], rec["in_view"])}
             continue
         errs = np.abs(np.array(rec["errors"])) if rec["errors"] else np.array([np.nan])
@@ -345,6 +355,7 @@ def summarize(per: dict, times: list[float], all_reports: dict) -> dict:
             "distance_error_m_at_2m": round(float(np.mean(rec["err_at_2m"])), 4) if rec["err_at_2m"] else None,
             "bias_m": round(float(np.mean(rec["errors"])), 4) if rec["errors"] else None,
             "examples_missed": rec["misses"][:5],
+            "examples_false": rec["false"][:5],
         }
     t = np.array(times)
     out["recall"] = {k: v["recall_pct"] for k, v in out["types"].items()}

@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 
 from schemas.messages import SpeechEvent, SpeechRequest  # noqa: E402
 from services.voice import earcons as E  # noqa: E402
-from services.voice.backends import EspeakBackend  # noqa: E402
+from services.voice.backends import EspeakBackend, PiperBackend, piper_available  # noqa: E402
 from services.voice.phrases import LANGUAGES, standard_phrases  # noqa: E402
 from wayguide.bus import BusConfig, ZenohBus  # noqa: E402
 from wayguide.config import write_effective  # noqa: E402
@@ -133,10 +133,10 @@ class Events:
         return None
 
 
-def preemption_bench(trials: int, out_dir: Path) -> dict:
+def preemption_bench(trials: int, out_dir: Path, backend: str = "espeak") -> dict:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    cmd = [sys.executable, "-m", "services.voice", "--listen", endpoint, "--backend", "espeak",
+    cmd = [sys.executable, "-m", "services.voice", "--listen", endpoint, "--backend", backend,
            "--output", "wav", "--output-dir", str(out_dir), "--watched", "", "--no-earcons",
            "--cooldown-s", "0"]
     env = dict(os.environ, WAYGUIDE_LOG_LEVEL="WARNING")
@@ -182,7 +182,7 @@ def preemption_bench(trials: int, out_dir: Path) -> dict:
             cut.append(intr.latency_ms)
             events.wait(f"u{i}", ("finished", "interrupted"))
         return {
-            "trials": trials, "missed": missed,
+            "backend": backend, "urgent_backend": "espeak", "trials": trials, "missed": missed,
             "urgent_preempting_normal_first_sample": summary(urgent),
             "urgent_cut_of_normal": summary(cut),
             "normal_into_idle_first_sample": summary(idle),
@@ -234,6 +234,30 @@ def phrase_files(root: Path) -> list[dict]:
     return rows
 
 
+def piper_bench(root: Path) -> dict | None:
+    """The optional neural voice: load time, first chunk, and the English phrases to listen to."""
+    if not piper_available():
+        return None
+    t0 = time.perf_counter()
+    backend = PiperBackend()
+    load_s = time.perf_counter() - t0
+    first, rows = [], []
+    for name, text in standard_phrases("en").items():
+        t0 = time.perf_counter()
+        syn = backend.start(text)
+        chunks = []
+        for chunk in syn:
+            if not chunks:
+                first.append((time.perf_counter() - t0) * 1000)
+            chunks.append(chunk)
+        total_ms = (time.perf_counter() - t0) * 1000
+        path = root / "phrases" / f"en-piper-{name}.wav"
+        write_wav(path, np.concatenate(chunks), syn.sample_rate)
+        rows.append({"name": name, "text": text, "file": str(path.relative_to(REPO)),
+                     "duration_s": round(wav_duration(path), 3), "synth_ms": round(total_ms, 1)})
+    return {"load_s": round(load_s, 2), "first_chunk": summary(first), "phrases": rows}
+
+
 def earcon_files(root: Path) -> list[dict]:
     rows = []
     for distance, bearing in EARCON_CASES:
@@ -274,8 +298,13 @@ def main(argv: list[str] | None = None) -> int:
     phrases = phrase_files(root)
     ears = earcon_files(root)
     first_chunk = espeak_first_chunk(30)
+    piper = piper_bench(root)
     with tempfile.TemporaryDirectory() as tmp:
         pre = preemption_bench(args.trials, Path(tmp))
+    pre_piper = None
+    if piper is not None:  # normal speech by piper, urgent by espeak-ng: piper's inference competes for CPU
+        with tempfile.TemporaryDirectory() as tmp:
+            pre_piper = preemption_bench(max(5, args.trials // 2), Path(tmp), "piper")
 
     print("\nvoice: standard phrases (espeak-ng, en-us / de)")
     print(f"{'file':<52} {'dur s':>6} {'soxi s':>7} {'synth ms':>8} {'lead ms':>7}  text")
@@ -298,11 +327,20 @@ def main(argv: list[str] | None = None) -> int:
                     ("urgent request -> cut of the normal one", pre["urgent_cut_of_normal"]),
                     ("urgent request -> first sample (preempting)", pre["urgent_preempting_normal_first_sample"])]:
         print(f"{name:<44} {s['n']:>3} {s['median_ms']:>8.1f} {s['p99_ms']:>8.1f} {s['max_ms'] or float('nan'):>8.1f}")
+    if pre_piper is not None:
+        for name, s in [("piper normal -> first sample (idle voice)", pre_piper["normal_into_idle_first_sample"]),
+                        ("urgent (espeak) preempting piper normal", pre_piper["urgent_preempting_normal_first_sample"])]:
+            print(f"{name:<44} {s['n']:>3} {s['median_ms']:>8.1f} {s['p99_ms']:>8.1f} {s['max_ms'] or float('nan'):>8.1f}")
+    if piper is not None:
+        pf = piper["first_chunk"]
+        print(f"{'piper (optional) call -> first chunk':<44} {pf['n']:>3} {pf['median_ms']:>8.1f} {pf['p99_ms']:>8.1f} "
+              f"{pf['max_ms']:>8.1f}   (voice load {piper['load_s']} s)")
     print(f"target < {TARGET_MS:g} ms (median and p99): {'met' if pre['meets_target'] else 'NOT met'}"
           f"; missed trials: {pre['missed']}")
 
     out = {"bench": "voice", "machine": {"cpus": os.cpu_count(), "note": "shared with other workers; timings noisy"},
-           "espeak_first_chunk": first_chunk, "preemption": pre, "phrases": phrases, "earcons": ears,
+           "espeak_first_chunk": first_chunk, "piper": piper, "preemption": pre,
+           "preemption_with_piper_normal": pre_piper, "phrases": phrases, "earcons": ears,
            "stamp": time.strftime("%Y-%m-%dT%H:%M:%S")}
     (results / "voice.json").write_text(json.dumps(out, indent=2) + "\n")
     write_effective(results / "voice.config.json", {"bench": {"trials": args.trials, "normal_text": NORMAL_TEXT,

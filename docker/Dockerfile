@@ -16,21 +16,14 @@ RUN set -eu; pkgs="libusb-1.0-0 espeak-ng tini"; \
       apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends $pkgs \
       && rm -rf /var/lib/apt/lists/*; \
     fi; \
-    python3 -m venv /opt/wayguide; \
     # audio: ALSA/Pulse devices; video: /dev/video*; plugdev: /dev/bus/usb (RealSense) on Debian hosts
     getent group plugdev >/dev/null || groupadd --system plugdev; \
-    useradd --uid 1000 --create-home --shell /bin/bash --groups audio,video,plugdev wayguide
+    useradd --uid 1000 --create-home --shell /bin/bash --groups audio,video,plugdev wayguide; \
+    mkdir -p /opt/wayguide /data /config /certs /out /recordings; \
+    chown wayguide:wayguide /opt/wayguide /data /out /recordings; \
+    su wayguide -s /bin/sh -c "python3 -m venv /opt/wayguide"
 
-# Dependencies first (a cached layer while pyproject's dependencies stay the same).
-COPY .build/wheels/ /tmp/wheels/
-RUN /opt/wayguide/bin/pip install --no-cache-dir --no-index --find-links /tmp/wheels -r /tmp/wheels/requirements.txt \
-    && rm -rf /tmp/wheels
-
-# Then wayguide itself (services, schemas, the crossroad model as package data).
-COPY .build/app/ /tmp/app/
-RUN /opt/wayguide/bin/pip install --no-cache-dir --no-index --no-deps /tmp/app/*.whl && rm -rf /tmp/app \
-    && mkdir -p /data /config /certs /out && chown wayguide:wayguide /data /out
-
+# Everything that is not a file goes before the copies: on a slow daemon each step costs seconds.
 ENV PATH=/opt/wayguide/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
@@ -40,3 +33,11 @@ USER wayguide
 WORKDIR /home/wayguide
 ENTRYPOINT ["tini", "--", "wayguide"]
 CMD ["--help"]
+
+# Dependencies first (a cached layer while pyproject's dependencies stay the same).
+COPY .build/wheels/ /tmp/wheels/
+RUN pip install --no-cache-dir --no-index --find-links /tmp/wheels -r /tmp/wheels/requirements.txt
+
+# Then wayguide itself (services, schemas, the crossroad model as package data).
+COPY .build/app/ /tmp/app/
+RUN pip install --no-cache-dir --no-index --no-deps /tmp/app/*.whl

@@ -30,7 +30,7 @@ class CrossroadConfig:
     tracker: str = "bytetrack"        # bytetrack | nearest_x (the paper)
     track_max_age_s: float = 1.0
     ranging: str = "pinhole"          # pinhole | paper_area
-    window_s: float = 1.5
+    window_s: float = 3.0
     depth_max_m: float = 8.0
     #: Height of the smallest car the reliable range must cover (m): a small car, not the mean.
     reliable_car_height_m: float = 1.4

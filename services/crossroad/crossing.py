@@ -127,8 +127,9 @@ class CrossingMonitor:
         if self.phase in ("crossing", "waiting_start"):
             for tid, t_low in vehicle_times:
                 if t_low < time_left + self.cfg.alarm_margin_s:
-                    back_time = self.progress_m / self.walking_speed_mps
-                    alarm = "hurry" if (self.progress_m >= self.road_width_m / 2 or back_time > t_low) else "go back"
+                    # The shorter way out of the road: back to the kerb or on to the far side.
+                    back_time = max(0.0, self.progress_m) / self.walking_speed_mps
+                    alarm = "go back" if back_time < time_left else "hurry"
                     alarm_id = tid
                     break
         if self.phase == "arrived":

@@ -53,6 +53,10 @@ RELIABLE_RECALL = 0.9
 MISS_CORRELATION = 0.6
 #: A vehicle less visible than this (occluded by a nearer one) is missed.
 MIN_VISIBLE_FRACTION = 0.5
+#: A vehicle cut by the image edge is still found (COCO is full of truncated cars) when this
+#: share of it is in the image, or when its visible part spans this share of the image width.
+MIN_IN_IMAGE_FRACTION = 0.3
+MIN_TRUNCATED_WIDTH_FRACTION = 0.3
 
 
 def shared_dir() -> Path:
@@ -129,7 +133,8 @@ class TrueBox:
     object_id: int
     class_name: str
     box_xyxy: tuple[float, float, float, float]
-    visible_fraction: float = 1.0
+    visible_fraction: float = 1.0     # share not hidden by nearer objects
+    in_image_fraction: float = 1.0    # share of the (unclipped) box inside the image
 
 
 class DetectorModel:
@@ -172,6 +177,8 @@ class DetectorModel:
             x1, y1, x2, y2 = max(0.0, x1), max(0.0, y1), min(float(self.w), x2), min(float(self.h), y2)
             bw, bh = x2 - x1, y2 - y1
             if bw < 1 or bh < 1 or t.visible_fraction < MIN_VISIBLE_FRACTION:
+                continue
+            if t.in_image_fraction < MIN_IN_IMAGE_FRACTION and bw < MIN_TRUNCATED_WIDTH_FRACTION * self.w:
                 continue
             prof, scale = self.p, self.scale
             cy_rel = (y1 + y2) / 2 / self.h

@@ -54,6 +54,11 @@ SETUPS: dict[str, dict] = {
     "webcam": dict(side_width=640, side_height=480, side_hfov_deg=60.0, tiling=False, side_period_s=0.1),
     "hd_band": dict(side_width=1280, side_height=720, side_hfov_deg=50.0, tiling=True,
                     tile_band_top=0.3, tile_band_bottom=0.7, side_period_s=0.2),
+    # 1920x1080 with a 30 deg lens, one row of 6 native tiles over the horizon band + the whole
+    # frame: ~7 x 41 ms = ~0.29 s per side frame on one core, so 0.3 s per side frame and a
+    # staleness limit of 0.35 s.
+    "tele_band": dict(side_width=1920, side_height=1080, side_hfov_deg=30.0, tiling=True,
+                      tile_band_top=0.35, tile_band_bottom=0.65, side_period_s=0.3, stale_s=0.35),
 }
 
 
@@ -64,7 +69,8 @@ def _config_for(sc, setup: dict, base: CrossroadConfig | None = None) -> Crossro
     cfg.kerb_offset_m = sc.kerb_offset_m
     cfg.speed_limit_kmh = sc.speed_limit_kmh
     cfg.speak = False
-    for k in ("side_width", "side_height", "side_hfov_deg", "tiling", "tile_band_top", "tile_band_bottom"):
+    for k in ("side_width", "side_height", "side_hfov_deg", "tiling", "tile_band_top", "tile_band_bottom",
+              "stale_s"):
         if k in setup:
             setattr(cfg, k, setup[k])
     return cfg
@@ -200,12 +206,24 @@ def summarize(results: list[dict]) -> dict:
     }
 
 
+def _run_one(args) -> dict:
+    seed, profile, setup, base = args
+    return run_scenario(seed, profile, setup, base)
+
+
 def evaluate(n: int, seed: int, setup_name: str = "webcam", profile_path: str | None = None,
-             base: CrossroadConfig | None = None) -> dict:
+             base: CrossroadConfig | None = None, jobs: int = 1) -> dict:
     profile = load_profile(profile_path)
     setup = SETUPS[setup_name]
     t0 = time.perf_counter()
-    results = [run_scenario(seed + i, profile, setup, base) for i in range(n)]
+    work = [(seed + i, profile, setup, base) for i in range(n)]
+    if jobs > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("fork").Pool(jobs) as pool:
+            results = pool.map(_run_one, work, chunksize=8)
+    else:
+        results = [_run_one(w) for w in work]
     out = summarize(results)
     out.update({"setup": setup_name, "setup_params": setup, "seed": seed,
                 "wall_s": round(time.perf_counter() - t0, 1),
@@ -241,6 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", default=None, help="detector profile JSON (default: the measured one)")
     ap.add_argument("--tracker", choices=["bytetrack", "nearest_x"], default=None)
     ap.add_argument("--ranging", choices=["pinhole", "paper_area"], default=None)
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
     setup_logging()
@@ -249,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         base.tracker = args.tracker
     if args.ranging:
         base.ranging = args.ranging
-    s = evaluate(args.scenarios, args.seed, args.setup, args.profile, base)
+    s = evaluate(args.scenarios, args.seed, args.setup, args.profile, base, args.jobs)
     print(format_summary(s))
     if args.json:
         p = Path(args.json)

@@ -71,7 +71,7 @@ class Intrinsics:
 class RangingConfig:
     mode: str = "pinhole"  # pinhole | paper_area
     margin_m: float = 2.0
-    window_s: float = 1.5
+    window_s: float = 3.0
     depth_max_m: float = 8.0
     depth_min_m: float = 0.4
     #: Lateral image speed (px/s, as a share of box width per s) that counts as moving across.
@@ -178,16 +178,23 @@ def estimate(track: TrackState, intr: Intrinsics, cfg: RangingConfig, now_s: flo
         t_low = max(0.0, (a - K_SIGMA * sd - margin) / v_hi)
         return RangeEstimate(a, sd, v, sv, None, None, t_low, ttc, True,
                              "towards" if direction == "unknown" else direction, source)
+    # The size prior scales distance and speed alike, so it cancels in (d - margin) / v except
+    # in the margin term: the time bounds use the fit's own errors, the prior only on the margin.
     tm = max(0.0, (a - margin) / v)
     stm = math.sqrt((sa / v) ** 2 + ((a - margin) * sb / v ** 2) ** 2 + (prior_rel * margin / v) ** 2)
-    low_pin = max(0.0, (a - K_SIGMA * sd - margin) / (v + K_SIGMA * sv))
+    low_pin = max(0.0, (a - K_SIGMA * sa - margin * (1 + K_SIGMA * prior_rel)) / (v + K_SIGMA * sb))
     low = low_pin
-    if ttc is not None:
-        # Scale-based: tau = d / v, so time to margin = tau * (1 - margin / d); lower-bounded with d's low end.
+    if ttc is not None and source == "depth":
+        # With depth, distance and scale are independent measurements: take the worse bound.
         sttc = math.hypot(ssa / -sb_, sa_ * ssb / sb_ ** 2)
-        d_low = max(margin + 1e-3, a - K_SIGMA * sd)
-        low_scale = max(0.0, (ttc - K_SIGMA * sttc) * (1 - margin / d_low))
-        low = min(low, low_scale)
+        low = min(low, max(0.0, (ttc - K_SIGMA * sttc) * (1 - margin / max(margin + 1e-3, a))))
+    elif ttc is not None:
+        # With the pinhole, tau = d / v carries the same information as the fit (noisier for far
+        # boxes), so it is a cross-check: when the scale says "much sooner" than the pinhole's own
+        # lower bound, believe the scale.
+        t_scale = ttc * (1 - margin / max(margin + 1e-3, a))
+        if t_scale < low:
+            low = max(0.0, t_scale)
     return RangeEstimate(a, sd, v, sv, tm, stm, low, ttc, True,
                          "towards" if direction == "unknown" else direction, source)
 

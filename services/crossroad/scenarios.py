@@ -77,6 +77,12 @@ class Camera:
     tiled: bool = False
 
     def R_world_to_cam(self) -> np.ndarray:
+        R = self.__dict__.get("_R")
+        if R is None:
+            R = self.__dict__["_R"] = self._rotation()
+        return R
+
+    def _rotation(self) -> np.ndarray:
         a = math.radians(self.yaw_deg)
         fwd = np.array([math.sin(a), math.cos(a), 0.0])
         right = np.array([math.cos(a), -math.sin(a), 0.0])
@@ -87,9 +93,16 @@ class Camera:
 def vehicle_box(v: Vehicle, t_s: float, cam: Camera, min_z_m: float = 0.5):
     """Pixel box (xyxy) and distance along the optical axis of the vehicle's nearest point."""
     lo, hi = v.extent_x(t_s)
+    R = cam.R_world_to_cam()
+    # Quick reject: the whole vehicle behind the camera or far outside a 120 deg cone.
+    mid = np.array([(lo + hi) / 2, v.y_m, v.height_m / 2 - CAMERA_HEIGHT_M])
+    cz, cx = float(R[2] @ mid), float(R[0] @ mid)
+    reach = v.length_m / 2 + v.width_m
+    if cz < -reach or abs(cx) > 2.0 * (cz + reach) + reach:
+        return None
     xs, ys, zs = (lo, hi), (v.y_m - v.width_m / 2, v.y_m + v.width_m / 2), (0.0, v.height_m)
     pts = np.array([[x, y, z - CAMERA_HEIGHT_M] for x in xs for y in ys for z in zs])
-    pc = pts @ cam.R_world_to_cam().T
+    pc = pts @ R.T
     front = pc[:, 2] > min_z_m
     if front.sum() < 4:
         return None
@@ -124,10 +137,8 @@ def true_boxes(vehicles: list[Vehicle], t_s: float, cam: Camera) -> list[TrueBox
         for z2, _, b2 in seen[:i]:
             hidden |= (X >= b2[0]) & (X <= b2[2]) & (Y >= b2[1]) & (Y <= b2[3])
         mask_cover = hidden.mean()
-        # Boxes cut by the image edge count the cut part as not visible.
         full = max(1e-6, (b[2] - b[0]) * (b[3] - b[1]))
-        visible = (1 - mask_cover) * area / full
-        out.append(TrueBox(v.vid, v.class_name, b, float(visible)))
+        out.append(TrueBox(v.vid, v.class_name, b, float(1 - mask_cover), float(area / full)))
     return out
 
 

@@ -29,6 +29,8 @@ log = logging.getLogger(__name__)
 HIGH_SCORE = 0.5
 #: Hits before a track is confirmed (three frames: one false positive rarely repeats three times).
 CONFIRM_HITS = 3
+#: A tentative track dies after this many consecutive misses.
+TENTATIVE_MAX_MISSES = 2
 #: Stage-one gate: cost below 1 means IoU > 0; motion gate admits small, fast boxes with no overlap.
 MIN_IOU_STAGE1 = 0.1
 MIN_IOU_STAGE2 = 0.3
@@ -210,7 +212,7 @@ class Tracker:
             self.tracks.append(self._new(t_s, cls, score, box))
         alive, self.lost_tracks = [], []
         for tr in self.tracks:
-            if t_s - tr.last_seen_t_s > self.max_age_s or (not tr.confirmed and tr.misses > 1):
+            if t_s - tr.last_seen_t_s > self.max_age_s or (not tr.confirmed and tr.misses > TENTATIVE_MAX_MISSES):
                 tr.lost = True
                 self.lost_tracks.append(tr)
             else:
@@ -231,16 +233,20 @@ class Tracker:
             self._hit(self.tracks[pending[r]], t_s, *dets[high[c]])
             matched_t.add(pending[r])
             matched_d.add(high[c])
-        # Stage 2: low-score detections only continue existing confirmed tracks (never start one).
-        rest = [i for i in pending if i not in matched_t and self.tracks[i].confirmed]
+        # Stage 2: low-score detections continue the tracks still unmatched (stricter IoU gate).
+        rest = [i for i in pending if i not in matched_t]
         cost2 = self._cost([self.tracks[i] for i in rest], [dets[j] for j in low], MIN_IOU_STAGE2)
         for r, c in _assign(cost2, 1.0 - MIN_IOU_STAGE2 + 1e-9):
             self._hit(self.tracks[rest[r]], t_s, *dets[low[c]])
             matched_t.add(rest[r])
+            matched_d.add(low[c])
         for i, tr in enumerate(self.tracks):
             if i not in matched_t:
                 tr.misses += 1
-        return [j for j in high if j not in matched_d]
+        # Unlike ByteTrack, a low-score detection left over may start a tentative track: the
+        # detector profile (and so the reliable range) is measured at the low threshold, and far
+        # vehicles score low. Confirmation still needs CONFIRM_HITS hits.
+        return [j for j in range(len(dets)) if j not in matched_d]
 
     def _update_nearest_x(self, t_s: float, dets: list) -> list[int]:
         pairs = []

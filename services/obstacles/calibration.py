@@ -80,7 +80,8 @@ def calibrate_looking_down(depth_m: np.ndarray, intr: Intrinsics, up: np.ndarray
     if up is None:
         # The paper's way: looking straight down, the depth is the height (mean of valid depth).
         h0 = float(np.median(z))
-        plane = ransac_floor(pts, h0, lambda d: 0.03 + 0.01 * d)
+        plane = ransac_floor(pts, h0, lambda d: 0.03 + 0.01 * d,
+                             pitch_range_deg=(90.0 - MAX_TILT_FROM_DOWN_DEG, 90.0))
         if plane is None:
             return CalibrationResult(False, None, share, 0.0, "none", "no floor plane in the depth")
         up_f, h, w = plane.up, plane.height_m, None

@@ -66,7 +66,7 @@ class ObstaclesConfig:
     #: The depth floor fit may correct the IMU attitude by at most this much ...
     max_attitude_correction_deg: float = 6.0
     #: ... and the calibrated camera height by at most this much (head bob is 3-5 cm).
-    max_height_correction_m: float = 0.08
+    max_height_correction_m: float = 0.10
 
     # --- tracking and speech ------------------------------------------------------------------
     #: A hazard is raised when seen in track_on_frames of the last track_window frames ...

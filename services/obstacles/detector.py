@@ -36,6 +36,9 @@ FIT_MAX_DISTANCE_M = 3.5
 FIT_MAX_POINTS = 2500
 
 
+#: Without a floor: what is within this angle of the optical axis and this range is reported.
+BLIND_ROWS_DEG = 15.0
+BLIND_RANGE_M = 3.0
 #: A jump of the floor height between two vertically adjacent cells larger than this is a step
 #: (curb, stair): smooth attitude errors change it by ~1 cm per cell at most, noise less.
 STEP_JUMP_M = 0.06
@@ -99,31 +102,61 @@ class ObstacleDetector:
     def _floor(self, cells: np.ndarray, attitude: Attitude | None) -> FloorPlane | None:
         cfg = self.cfg
         h0 = self.camera_height_m
-        pts = cl.cell_points(self.grid, cells)
+        xs, ys = self.grid.rays()
         valid = (cells >= cfg.min_range_m) & (cells <= cfg.max_range_m)
         if attitude is not None and attitude.valid:
             up0 = attitude.up
-            height = h0 + pts @ up0.astype(np.float32)
             fwd, right = cl.floor_axes(up0)
-            horiz = np.hypot(pts @ fwd.astype(np.float32), pts @ right.astype(np.float32))
+            # Per-cell ray coefficients are affine in (x_n, y_n): no N x 3 point cloud needed here.
+            height = np.float32(h0) + cells * (np.float32(up0[0]) * xs + np.float32(up0[1]) * ys + np.float32(up0[2]))
+            f = cells * (np.float32(fwd[0]) * xs + np.float32(fwd[1]) * ys + np.float32(fwd[2]))
+            r = cells * (np.float32(right[0]) * xs + np.float32(right[1]) * ys + np.float32(right[2]))
+            horiz = np.sqrt(f * f + r * r)
             band = FIT_BAND_BASE_M + FIT_BAND_PER_M * horiz + self._tol(horiz)
             sel = valid & (np.abs(height) < band) & (horiz < FIT_MAX_DISTANCE_M)
             sel &= ~beyond_a_step(height, sel)
-            idx = np.flatnonzero(sel)
-            idx = idx[:: max(1, len(idx) // FIT_MAX_POINTS)]  # the fit's cost; plenty for 4 parameters
-            fit = fit_floor(pts.reshape(-1, 3)[idx].astype(np.float64), horiz.ravel()[idx], up0, h0, self._tol,
-                            cfg.max_attitude_correction_deg, cfg.max_height_correction_m, self.calibrated)
+            rows, cols = np.nonzero(sel)
+            step = max(1, len(rows) // FIT_MAX_POINTS)  # the fit's cost; plenty for 3 parameters
+            rows, cols = rows[::step], cols[::step]
+            z = cells[rows, cols].astype(np.float64)
+            pts = np.stack([xs[0, cols] * z, ys[rows, 0] * z, z], axis=1)
+            fit = fit_floor(pts, horiz[rows, cols], up0, h0, self._tol, cfg.max_attitude_correction_deg,
+                            cfg.max_height_correction_m, self.calibrated, band[rows, cols])
             if fit is not None:
                 return fit
             self.fits_rejected += 1
             return FloorPlane(up0, h0, "imu")
-        # No usable IMU: the floor from depth alone, among the lower half of the view mostly.
-        sel = valid & (pts[..., 2] < FIT_MAX_DISTANCE_M + 1.0)
+        # No usable IMU: the floor from depth alone.
+        pts = cl.cell_points(self.grid, cells)
+        sel = valid & (cells < FIT_MAX_DISTANCE_M + 1.0)
         p = pts[sel].astype(np.float64)
         step = max(1, len(p) // FIT_MAX_POINTS)  # RANSAC scoring cost: a few thousand points are plenty
-        fit = fit_floor(p[::step], np.linalg.norm(p[::step], axis=1), None, h0, self._tol,
-                        cfg.max_attitude_correction_deg, cfg.max_height_correction_m, self.calibrated)
-        return fit
+        return fit_floor(p[::step], np.linalg.norm(p[::step], axis=1), None, h0, self._tol,
+                         cfg.max_attitude_correction_deg, cfg.max_height_correction_m, self.calibrated)
+
+    def _blind_candidates(self, cells: np.ndarray) -> list[Candidate]:
+        """No floor to compare with: whatever the depth shows near the optical axis, as "unknown".
+
+        Sectors by the lateral offset in the camera frame; only rows within BLIND_ROWS_DEG of the
+        optical axis (what is in front, not the floor or ceiling) and up to BLIND_RANGE_M.
+        """
+        cfg = self.cfg
+        xs, ys = self.grid.rays()
+        rows = np.abs(ys[:, 0]) <= np.tan(np.radians(BLIND_ROWS_DEG))
+        z = cells[rows]
+        lat = z * xs
+        ok = (z >= cfg.min_range_m) & (z <= BLIND_RANGE_M)
+        half = cfg.corridor_width_m / 2
+        out = []
+        for sector, m in (("left", (lat < -half) & (lat >= -half - cfg.side_width_m)), ("ahead", np.abs(lat) <= half),
+                          ("right", (lat > half) & (lat <= half + cfg.side_width_m))):
+            sel = ok & m
+            if sel.sum() < cfg.min_hazard_cells * 4:
+                continue
+            d = float(np.percentile(z[sel], 5))
+            bearing = float(np.degrees(np.arctan2(np.median(lat[sel]), np.median(z[sel]))))
+            out.append(Candidate(sector, "unknown", d, bearing, 0.0, int(sel.sum()), 0.3))
+        return out
 
     def process(self, depth_m: np.ndarray, stamp_ns: int, attitude: Attitude | None) -> FrameResult:
         t0 = time.perf_counter()
@@ -153,10 +186,11 @@ class ObstacleDetector:
         t2 = time.perf_counter()
         if plane is None:
             labels = np.where(cells > 0, cl.OTHER, cl.UNKNOWN).astype(np.uint8)
-            hazards = self.tracker.update([])
+            cands = self._blind_candidates(cells)
+            hazards = self.tracker.update(cands)
             status = imu_state if imu_state != "ok" else "floor_not_in_view"
             return FrameResult(stamp_ns, status, "; ".join(["no floor found in the depth"] + flags), False, None,
-                               labels, [], hazards, None, {"total": (time.perf_counter() - t0) * 1e3})
+                               labels, cands, hazards, None, {"total": (time.perf_counter() - t0) * 1e3})
         geo = cl.geometry(self.grid, cells, plane, cfg)
         labels = cl.classify(geo, cfg)
         t3 = time.perf_counter()

@@ -38,10 +38,15 @@ FIT_MIN_POINTS = 40
 FIT_MIN_SPREAD_M = 0.4
 #: RANSAC without IMU: hypotheses (seeded, deterministic) and the plausible camera set-ups.
 RANSAC_ITERATIONS = 80
-RANSAC_PITCH_RANGE_DEG = (-15.0, 89.9)
-RANSAC_MAX_ROLL_DEG = 45.0
+#: Without gravity, looking straight down at a floor and straight at a wall look the same: a
+#: head-worn camera walking looks between 15 deg up and 70 deg down with under 30 deg of roll.
+RANSAC_PITCH_RANGE_DEG = (-15.0, 70.0)
+RANSAC_MAX_ROLL_DEG = 30.0
 RANSAC_HEIGHT_RANGE_M = (0.5, 2.3)
 RANSAC_INLIER_M = 0.04
+RANSAC_BELOW_M = 0.12
+RANSAC_BELOW_PENALTY = 3
+RANSAC_MAX_BELOW_SHARE = 0.05
 
 
 @dataclass(frozen=True)
@@ -131,7 +136,7 @@ def _weighted_plane(points: np.ndarray, weights: np.ndarray, up_hint: np.ndarray
         return None
     mu = (points * weights[:, None]).sum(0) / wsum
     q = points - mu
-    cov = (q * weights[:, None]).T @ q
+    cov = (q * weights[:, None]).T @ q  # 3 x 3
     evals, evecs = np.linalg.eigh(cov)
     n = evecs[:, 0]
     if float(n @ up_hint) < 0:
@@ -149,13 +154,21 @@ def _spread_ok(points: np.ndarray, up: np.ndarray) -> bool:
 
 
 def irls_plane(points: np.ndarray, scale_m: np.ndarray, up0: np.ndarray, h0: float,
-               iterations: int = IRLS_ITERATIONS) -> tuple[np.ndarray, float, np.ndarray]:
-    """Tukey-IRLS plane fit started at (up0, h0). Returns (up, h, weights)."""
+               iterations: int = IRLS_ITERATIONS, first_scale_m: np.ndarray | None = None
+               ) -> tuple[np.ndarray, float, np.ndarray]:
+    """Tukey-IRLS plane fit started at (up0, h0). Returns (up, h, weights).
+
+    ``first_scale_m`` (wider) is used for the first iterations, halving towards ``scale_m``, so a
+    prior that is a few degrees off still catches the floor (graduated non-convexity).
+    """
     up, h = up0.astype(float), float(h0)
     w = np.zeros(len(points))
-    for _ in range(iterations):
+    for it in range(iterations):
         res = h + points @ up
-        w = _tukey(res / scale_m)
+        scale = scale_m
+        if first_scale_m is not None:
+            scale = np.maximum(scale_m, first_scale_m * 0.5 ** it)
+        w = _tukey(res / scale)
         fit = _weighted_plane(points, w, up0)
         if fit is None:
             break
@@ -166,10 +179,12 @@ def irls_plane(points: np.ndarray, scale_m: np.ndarray, up0: np.ndarray, h0: flo
 
 
 def fit_floor(points: np.ndarray, horiz_m: np.ndarray, prior_up: np.ndarray | None, prior_h: float,
-              tol_fn, max_angle_deg: float, max_dh_m: float, height_known: bool) -> FloorPlane | None:
+              tol_fn, max_angle_deg: float, max_dh_m: float, height_known: bool,
+              band_m: np.ndarray | None = None) -> FloorPlane | None:
     """Refine the floor from candidate points (N x 3, camera frame) near the prior plane.
 
-    ``horiz_m``: each point's horizontal distance under the prior (for the tolerance).
+    ``horiz_m``: each point's horizontal distance under the prior (for the tolerance);
+    ``band_m``: the band the candidates were selected in (the first IRLS iterations' width).
     Returns None when the depth does not determine a floor that agrees with the prior.
     """
     if prior_up is None:
@@ -177,7 +192,8 @@ def fit_floor(points: np.ndarray, horiz_m: np.ndarray, prior_up: np.ndarray | No
     if len(points) < FIT_MIN_POINTS:
         return None
     scale = tol_fn(horiz_m) * 0.6
-    up, h, w = irls_plane(points, scale, prior_up, prior_h)
+    wide = (band_m if band_m is not None else 3 * scale) / TUKEY_C
+    up, h, w = irls_plane(points, scale, prior_up, prior_h, IRLS_ITERATIONS + 1, wide)
     inl = w > 0.05
     n_in = int(inl.sum())
     if n_in < FIT_MIN_POINTS or not _spread_ok(points[inl], up):
@@ -193,7 +209,8 @@ def fit_floor(points: np.ndarray, horiz_m: np.ndarray, prior_up: np.ndarray | No
     return FloorPlane(up, h, "imu+depth", n_in, float(np.sqrt(np.mean(res * res))))
 
 
-def ransac_floor(points: np.ndarray, known_h: float | None, tol_fn, seed: int = 0) -> FloorPlane | None:
+def ransac_floor(points: np.ndarray, known_h: float | None, tol_fn, seed: int = 0,
+                 pitch_range_deg: tuple[float, float] = RANSAC_PITCH_RANGE_DEG) -> FloorPlane | None:
     """Floor from depth alone (no IMU): seeded RANSAC among plausible head-worn set-ups."""
     n = len(points)
     if n < FIT_MIN_POINTS:
@@ -210,27 +227,38 @@ def ransac_floor(points: np.ndarray, known_h: float | None, tol_fn, seed: int = 
     flip = hs < 0
     normals[flip] *= -1
     hs[flip] *= -1
-    best, best_score = None, 0.0
-    for i in np.flatnonzero(ok):
-        up, h = normals[i], float(hs[i])
-        if not RANSAC_HEIGHT_RANGE_M[0] <= h <= RANSAC_HEIGHT_RANGE_M[1]:
-            continue
-        pitch, roll = angles_from_up(up)
-        if not (RANSAC_PITCH_RANGE_DEG[0] <= pitch <= RANSAC_PITCH_RANGE_DEG[1]) or abs(roll) > RANSAC_MAX_ROLL_DEG:
-            continue
-        res = np.abs(h + points @ up)
-        score = float((res < RANSAC_INLIER_M).sum())
-        if known_h is not None:
-            score *= math.exp(-((h - known_h) / 0.15) ** 2)
-        if score > best_score:
-            best, best_score = (up, h), score
-    if best is None:
+    pitch = np.degrees(np.arcsin(np.clip(-normals[:, 2], -1, 1)))
+    roll = np.degrees(np.arctan2(-normals[:, 0], -normals[:, 1]))
+    plausible = (ok & (hs >= RANSAC_HEIGHT_RANGE_M[0]) & (hs <= RANSAC_HEIGHT_RANGE_M[1])
+                 & (pitch >= pitch_range_deg[0]) & (pitch <= pitch_range_deg[1])
+                 & (np.abs(roll) <= RANSAC_MAX_ROLL_DEG))
+    cand = np.flatnonzero(plausible)
+    if len(cand) == 0:
         return None
+    res = hs[cand][:, None] + normals[cand] @ points.T  # signed heights, hypotheses x points
+    # The camera cannot see through the floor: points far below a hypothesis count against it
+    # (a wall taken for the floor has the rest of the room "under" it).
+    score = (np.abs(res) < RANSAC_INLIER_M).sum(1) - RANSAC_BELOW_PENALTY * (res < -RANSAC_BELOW_M).sum(1)
+    score = score.astype(float)
+    if known_h is not None:
+        score *= np.exp(-((hs[cand] - known_h) / 0.15) ** 2)
+    if score.max() < FIT_MIN_POINTS:
+        return None
+    i = cand[int(np.argmax(score))]
+    best = (normals[i], float(hs[i]))
     up, h = best
     horiz = np.linalg.norm(points - np.outer(points @ up, up), axis=1)
     up, h, w = irls_plane(points, tol_fn(horiz) * 0.6, up, h)
     inl = w > 0.05
     if int(inl.sum()) < FIT_MIN_POINTS or not _spread_ok(points[inl], up):
+        return None
+    pitch, roll = angles_from_up(up)
+    if not (pitch_range_deg[0] <= pitch <= pitch_range_deg[1]) or abs(roll) > RANSAC_MAX_ROLL_DEG \
+            or not RANSAC_HEIGHT_RANGE_M[0] <= h <= RANSAC_HEIGHT_RANGE_M[1]:
+        return None
+    below = float(((h + points @ up) < -RANSAC_BELOW_M).mean())
+    if below > RANSAC_MAX_BELOW_SHARE:
+        log.debug("depth-only floor rejected: %.0f%% of the points lie under it", 100 * below)
         return None
     res = h + points[inl] @ up
     return FloorPlane(up, h, "depth", int(inl.sum()), float(np.sqrt(np.mean(res * res))))

@@ -59,14 +59,8 @@ class Candidate:
 
 
 def sector_masks(geo: Geometry, cfg) -> dict[str, np.ndarray]:
-    half = cfg.corridor_width_m / 2
-    lat = geo.lateral_m
     inside = geo.horiz_m <= cfg.max_hazard_distance_m
-    return {
-        "left": inside & (lat < -half) & (lat >= -half - cfg.side_width_m),
-        "ahead": inside & (np.abs(lat) <= half),
-        "right": inside & (lat > half) & (lat <= half + cfg.side_width_m),
-    }
+    return {k: inside & m for k, m in _sector_of(geo.lateral_m, cfg).items()}
 
 
 def _nearest_cluster(dist: np.ndarray, min_cells: int) -> float | None:
@@ -94,6 +88,10 @@ def find_candidates(geo: Geometry, labels: np.ndarray, cfg, plane_source: str, p
     masks = sector_masks(geo, cfg)
     raised_all = (labels == OBSTACLE) | (labels == OVERHANG)
     drop_all = labels == DROP_OFF
+    cross_scale = _crossing_scale(geo, plane_h)
+    cross_horiz = geo.horiz_m * cross_scale
+    cross_near = cross_horiz <= cfg.max_hazard_distance_m
+    cross_sector = {k: m & cross_near for k, m in _sector_of(geo.lateral_m * cross_scale, cfg).items()}
     for sector, m in masks.items():
         # --- raised: obstacle, overhang, wall --------------------------------------------
         sel = m & raised_all
@@ -108,7 +106,8 @@ def find_candidates(geo: Geometry, labels: np.ndarray, cfg, plane_source: str, p
                 if np.count_nonzero(lab == OVERHANG) > np.count_nonzero(lab == OBSTACLE):
                     kind, height = "overhang", float(np.percentile(hts, 5))
                 else:
-                    kind, height = "obstacle", float(hts.max())
+                    # The top of the front (a high percentile: a flying pixel is not the top).
+                    kind, height = "obstacle", float(np.percentile(hts, 95))
                     near = front & (labels == OBSTACLE)
                     lat = geo.lateral_m[near]
                     fw = geo.forward_m[near]
@@ -125,12 +124,11 @@ def find_candidates(geo: Geometry, labels: np.ndarray, cfg, plane_source: str, p
                 out.append(Candidate(sector, kind, d, bearing, height, n,
                                      _confidence(n, cfg.min_hazard_cells, plane_source)))
         # --- drop-off: where the floor ends ------------------------------------------------
-        sel_d = drop_all & _floor_crossing_in(geo, cfg, sector, plane_h)
+        sel_d = drop_all & cross_sector[sector]
         if sel_d.sum() >= cfg.min_hazard_cells:
-            cross = _crossing_horiz(geo, plane_h)[sel_d]
-            d = _nearest_cluster(cross, cfg.min_hazard_cells)
+            d = _nearest_cluster(cross_horiz[sel_d], cfg.min_hazard_cells)
             if d is not None:
-                near = sel_d & (_crossing_horiz(geo, plane_h) <= d + FRONT_DEPTH_M)
+                near = sel_d & (cross_horiz <= d + FRONT_DEPTH_M)
                 depth_below = float(np.median(geo.height_m[near]))
                 n = int(near.sum())
                 bearing = math.degrees(math.atan2(float(np.median(geo.lateral_m[near])),
@@ -145,29 +143,23 @@ def find_candidates(geo: Geometry, labels: np.ndarray, cfg, plane_source: str, p
 
 
 def _crossing_scale(geo: Geometry, plane_h: float) -> np.ndarray:
-    """Factor from the measured point to where its ray crosses the floor plane (h / -(z up.r))."""
+    """Factor from the measured point to where its ray crosses the floor plane (h / -(z up.r)).
+
+    A drop-off is sorted by that crossing: the first ray that sees below the floor grazes the edge.
+    """
     ok = (geo.d_up < 0) & (geo.depth_m > 0)
     s = np.full(geo.depth_m.shape, np.float32(1e6), np.float32)  # "never crosses": far away
     s[ok] = plane_h / (-geo.d_up[ok] * geo.depth_m[ok])
     return s
 
 
-def _crossing_horiz(geo: Geometry, plane_h: float) -> np.ndarray:
-    return geo.horiz_m * _crossing_scale(geo, plane_h)
-
-
-def _floor_crossing_in(geo: Geometry, cfg, sector: str, plane_h: float) -> np.ndarray:
-    """Cells whose ray crosses the floor plane inside ``sector`` (drop-offs are sorted by that)."""
-    s = _crossing_scale(geo, plane_h)
-    lat = geo.lateral_m * s
-    horiz = geo.horiz_m * s
+def _sector_of(lateral_m: np.ndarray, cfg) -> dict[str, np.ndarray]:
     half = cfg.corridor_width_m / 2
-    inside = horiz <= cfg.max_hazard_distance_m
-    if sector == "ahead":
-        return inside & (np.abs(lat) <= half)
-    if sector == "left":
-        return inside & (lat < -half) & (lat >= -half - cfg.side_width_m)
-    return inside & (lat > half) & (lat <= half + cfg.side_width_m)
+    return {
+        "left": (lateral_m < -half) & (lateral_m >= -half - cfg.side_width_m),
+        "ahead": np.abs(lateral_m) <= half,
+        "right": (lateral_m > half) & (lateral_m <= half + cfg.side_width_m),
+    }
 
 
 def _unknown_ahead(geo: Geometry, labels: np.ndarray, cfg, plane_h: float) -> Candidate | None:

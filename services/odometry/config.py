@@ -51,7 +51,8 @@ class OdometryConfig:
 
     # --- automatic choice / fusion --------------------------------------------------------
     flow_min_confidence: float = 0.35
-    tilt_gain: float = 0.02  # per-frame fraction of roll/pitch pulled toward the IMU's gravity
+    gravity_window_s: float = 2.0  # averaging window of specific force and visual acceleration
+    gravity_correct_s: float = 1.0  # time constant of levelling the world (0: off)
     still_window_s: float = 0.5
     distance_anchor_m: float = 0.25  # walked distance grows in chords of this length (no noise while still)
     mask_every_n: int = 3  # node: publish the dynamic mask every n frames

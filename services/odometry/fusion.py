@@ -11,8 +11,9 @@ Per frame, ``auto``:
    and the pose is published with ``valid = false`` and the reason (dark, blank wall too close,
    everything moving...).
 
-The attitude's roll/pitch is pulled toward the IMU's gravity a little every frame (drift of the
-visual rotation cannot tilt the world). While the IMU says the wearer stands still and the visual
+The world is kept level (:class:`GravityAligner`): the mean specific force minus the mean
+acceleration of the visual trajectory is gravity, and the attitude is turned toward it a little
+every frame, so drift of the visual rotation cannot tilt the world (and send the walk uphill). While the IMU says the wearer stands still and the visual
 step is tiny, the step is zero. The walked distance grows in horizontal chords of
 ``distance_anchor_m``, so jitter while standing does not add up.
 """
@@ -31,7 +32,7 @@ from services.odometry import pose as se3
 from services.odometry.config import OdometryConfig
 from services.odometry.fit import FrameFit, pitch_yaw_from_rotation, roll_from_rotation
 from services.odometry.flow import FlowOdometry, to_gray
-from services.odometry.imu import AttitudeFilter, align_tilt
+from services.odometry.imu import AttitudeFilter, GravityAligner
 from services.odometry.inputs import Intrinsics
 from services.odometry.xshape import XShapeOdometry
 
@@ -94,6 +95,7 @@ class Odometer:
         self.fit = FrameFit(self.intr, self.cfg)
         self.xshape = XShapeOdometry(self.intr, self.cfg)
         self.attitude = AttitudeFilter()
+        self.gravity = GravityAligner(self.cfg.gravity_window_s, self.cfg.gravity_correct_s)
         self.T_w_c: np.ndarray | None = None
         self.meter = DistanceMeter(self.cfg.distance_anchor_m)
         self.chosen: Counter = Counter()
@@ -129,8 +131,11 @@ class Odometer:
         if step is None:
             step = se3.make(R_gyro if R_gyro is not None else np.eye(3), np.zeros(3))
         T = self.T_w_c @ step
-        if att is not None:
-            T[:3, :3] = align_tilt(T[:3, :3], att.R_w_c, cfg.tilt_gain)
+        accel = [s[1] for s in imu if s[1] is not None]
+        if accel and cfg.gravity_correct_s > 0:
+            # keep the world level; the position is rotated about the current point (history stays)
+            Rc = self.gravity.update(T[:3, :3], T[:3, 3] if ok else None, accel, dt_s)
+            T[:3, :3] = Rc @ T[:3, :3]
         u, _, vt = np.linalg.svd(T[:3, :3])
         T[:3, :3] = u @ vt
         self.T_w_c = T

@@ -19,6 +19,9 @@ from services.odometry.pose import exp_so3, skew
 GRAVITY_MPS2 = 9.81
 #: The accelerometer is trusted for tilt only while |a| is within this of g (not during a jolt).
 ACCEL_TRUST_MPS2 = 1.5
+#: "Still" for learning the gyro bias: a head held still by a person still turns at a few
+#: hundredths of a rad/s, which must not be learnt as bias; only a device at rest is this still.
+STILL_GYRO_RADPS = 0.012
 #: A gyro sample further apart than this from the previous one is a gap: not integrated across.
 MAX_GYRO_GAP_S = 0.1
 
@@ -79,7 +82,7 @@ class AttitudeFilter:
     accelerometer). A gyro bias is learnt while the device is still.
     """
 
-    def __init__(self, gain_per_s: float = 0.5, still_gyro_radps: float = 0.05, still_accel_mps2: float = 0.3,
+    def __init__(self, gain_per_s: float = 0.5, still_gyro_radps: float = STILL_GYRO_RADPS, still_accel_mps2: float = 0.3,
                  bias_rate: float = 0.02):
         self.gain_per_s = gain_per_s
         self.still_gyro_radps = still_gyro_radps
@@ -172,4 +175,69 @@ def align_tilt(R_w_c: np.ndarray, R_imu_w_c: np.ndarray, fraction: float) -> np.
     return exp_so3(axis / s * angle * fraction) @ R_w_c
 
 
-__all__ = ["AttitudeFilter", "integrate_gyro", "tilt_from_accel", "align_tilt", "tilt_error_deg", "skew"]
+def rotation_toward(v_from: np.ndarray, v_to: np.ndarray, fraction: float = 1.0) -> np.ndarray:
+    """The rotation turning direction ``v_from`` a ``fraction`` of the way onto ``v_to`` (shortest arc)."""
+    a = np.asarray(v_from, float) / max(float(np.linalg.norm(v_from)), 1e-12)
+    b = np.asarray(v_to, float) / max(float(np.linalg.norm(v_to)), 1e-12)
+    axis = np.cross(a, b)
+    s = float(np.linalg.norm(axis))
+    if s < 1e-12:
+        return np.eye(3)
+    angle = math.atan2(s, float(a @ b))
+    return exp_so3(axis / s * angle * fraction)
+
+
+class GravityAligner:
+    """Keeps the visual world level: the mean specific force, minus the mean linear acceleration
+    of the visual trajectory, is gravity; the world is turned a little every frame so that it is
+    vertical.
+
+    The accelerometer alone cannot tell tilt from acceleration (starting to walk tilts it by
+    several degrees, the gait by more); the visual trajectory knows the acceleration, so the
+    difference of the two averages is gravity without that bias. Both averages are exponential
+    over ``window_s``; the correction moves with time constant ``correct_s``.
+    """
+
+    def __init__(self, window_s: float = 2.0, correct_s: float = 1.0):
+        self.window_s = window_s
+        self.correct_s = correct_s
+        self.f_w: np.ndarray | None = None  # mean specific force, world frame
+        self.a_w = np.zeros(3)  # mean linear acceleration of the visual trajectory, world frame
+        self.prev_p: np.ndarray | None = None
+        self.prev_v: np.ndarray | None = None
+
+    def reset_motion(self) -> None:
+        self.prev_p, self.prev_v = None, None
+
+    def update(self, R_w_c: np.ndarray, p_w: np.ndarray | None, accel_c: list, dt_s: float) -> np.ndarray:
+        """Feed this frame; returns the world correction rotation (apply as ``Rc @ T_w_c``)."""
+        if not accel_c or dt_s <= 0:
+            return np.eye(3)
+        f = R_w_c @ np.mean(np.asarray(accel_c, float), axis=0)
+        a = np.zeros(3)
+        if p_w is not None and self.prev_p is not None:
+            v = (p_w - self.prev_p) / dt_s
+            if self.prev_v is not None:
+                a = (v - self.prev_v) / dt_s
+            self.prev_v = v
+        else:
+            self.prev_v = None
+        self.prev_p = None if p_w is None else np.asarray(p_w, float).copy()
+        alpha = 1.0 - math.exp(-dt_s / self.window_s)
+        if self.f_w is None:
+            self.f_w = f
+        else:
+            self.f_w = (1 - alpha) * self.f_w + alpha * f
+            self.a_w = (1 - alpha) * self.a_w + alpha * a
+        up = self.f_w - self.a_w  # specific force = a - g: its mean without a is "up" (world -y)
+        Rc = rotation_toward(up, np.array([0.0, -1.0, 0.0]), 1.0 - math.exp(-dt_s / self.correct_s))
+        self.f_w = Rc @ self.f_w
+        self.a_w = Rc @ self.a_w
+        if self.prev_p is not None:
+            self.prev_p = Rc @ self.prev_p
+        if self.prev_v is not None:
+            self.prev_v = Rc @ self.prev_v
+        return Rc
+
+
+__all__ = ["GravityAligner", "rotation_toward", "AttitudeFilter", "integrate_gyro", "tilt_from_accel", "align_tilt", "tilt_error_deg", "skew"]

@@ -284,10 +284,10 @@ class RealSenseBag:
 class SimulatedWalk:
     """Frames straight from ``services.capture.sim.Simulator`` (no files)."""
 
-    def __init__(self, scenario: str, seed: int, duration_s: float):
+    def __init__(self, scenario: str, seed: int, duration_s: float, **params):
         from services.capture.sim import Simulator
 
-        self.sim = Simulator(scenario, seed=seed, duration_s=duration_s)
+        self.sim = Simulator(scenario, seed=seed, duration_s=duration_s, **params)
         k = self.sim.intrinsics["front"]
         if isinstance(k, (tuple, list)):
             w, h, fx, fy, cx, cy = k

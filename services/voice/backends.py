@@ -29,6 +29,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import logging
+import queue
 import re
 import shutil
 import struct
@@ -57,6 +58,14 @@ PACE_LEAD_S = 0.05
 CHARS_PER_WORD = 6.0
 #: Device writes are split in pieces of this length so a cancel is seen within it.
 DEVICE_PIECE_S = 0.02
+#: A threaded synthesis checks for cancel this often while waiting for the next chunk.
+THREAD_POLL_S = 0.005
+#: A chunk whose peak is below this (-44 dBFS) is silence for trimming.
+SILENCE_PEAK = 200
+
+
+def is_silent(chunk: np.ndarray) -> bool:
+    return not len(chunk) or int(np.abs(chunk.astype(np.int32)).max()) < SILENCE_PEAK
 
 
 # ----------------------------------------------------------------------------------------------
@@ -78,6 +87,9 @@ class Synthesis:
 
 class TtsBackend:
     name = "base"
+    #: The node drops leading and trailing silent chunks of this backend's speech (espeak-ng ends
+    #: every utterance with ~300 ms of silence: the next message would wait for it).
+    trims_silence = True
 
     def start(self, text: str) -> Synthesis:
         raise NotImplementedError
@@ -220,10 +232,52 @@ class _GeneratorSynthesis(Synthesis):
         self._cancelled = True
 
 
+_END = object()
+
+
+class _ThreadedSynthesis(Synthesis):
+    """Runs a slow generator (piper: ~1 s of inference per sentence) on its own thread, so a
+    cancel returns at once instead of after the sentence being computed."""
+
+    def __init__(self, gen: Iterator[np.ndarray], sample_rate: int) -> None:
+        self.sample_rate = sample_rate
+        self._q: "queue.Queue[object]" = queue.Queue()
+        self._cancel = threading.Event()
+        self._thread = threading.Thread(target=self._produce, args=(gen,), name="tts-producer", daemon=True)
+        self._thread.start()
+
+    def _produce(self, gen: Iterator[np.ndarray]) -> None:
+        try:
+            for chunk in gen:
+                if self._cancel.is_set():
+                    break
+                self._q.put(chunk)
+        except Exception as exc:  # handed to the consumer, which raises it as a DeviceError
+            self._q.put(exc)
+        finally:
+            self._q.put(_END)
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        while not self._cancel.is_set():
+            try:
+                item = self._q.get(timeout=THREAD_POLL_S)
+            except queue.Empty:
+                continue
+            if item is _END:
+                return
+            if isinstance(item, Exception):
+                raise DeviceError(f"speech synthesis failed: {item}")
+            yield item
+
+    def cancel(self) -> None:
+        self._cancel.set()
+
+
 class SilentBackend(TtsBackend):
     """Silence of the length the text would take to say (unit tests without espeak-ng)."""
 
     name = "silent"
+    trims_silence = False  # all of it is silence: keep it, it stands for speech
 
     def __init__(self, rate_wpm: int = 175, sample_rate: int = ESPEAK_DEFAULT_RATE_HZ) -> None:
         self.chars_per_s = rate_wpm * CHARS_PER_WORD / 60.0
@@ -282,7 +336,7 @@ class PiperBackend(TtsBackend):
                     raise DeviceError("piper: expected mono audio chunks")
                 yield np.frombuffer(chunk.audio_int16_bytes, dtype=np.int16).copy()
 
-        return _GeneratorSynthesis(gen(), self.sample_rate)
+        return _ThreadedSynthesis(gen(), self.sample_rate)
 
 
 def piper_available() -> bool:

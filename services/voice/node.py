@@ -24,9 +24,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from schemas.messages import CrossingState, Obstacles, ServiceHealth, SpeechEvent, SpeechRequest
 from services.voice import earcons
-from services.voice.backends import AudioSink, EspeakBackend, OutStream, Synthesis, TtsBackend, make_backend, make_sink
+from services.voice.backends import (AudioSink, EspeakBackend, OutStream, Synthesis, TtsBackend, is_silent,
+                                     make_backend, make_sink)
 from services.voice.config import VoiceConfig
 from services.voice.phrases import Phrases
 from services.voice.scheduler import Decision, Item, Scheduler
@@ -233,7 +236,17 @@ class VoiceNode:
             pb.synthesis = syn
             if pb.cancel.is_set():
                 syn.cancel()
+            trim = backend.trims_silence
+            held: list = []  # silent chunks kept back: written only if speech follows them
             for chunk in syn:
+                if trim:
+                    if is_silent(chunk):
+                        if stream is not None:  # leading silence is dropped, inner silence held
+                            held.append(chunk)
+                        continue
+                    if held:
+                        chunk = np.concatenate(held + [chunk])
+                        held.clear()
                 if stream is None:
                     stream = self.sink.open(syn.sample_rate, 1, f"{item.priority}-{item.request_id}")
                     pb.stream = stream
@@ -267,6 +280,8 @@ class VoiceNode:
         path = stream.path if stream is not None else ""
         if error:
             self._event(item, "dropped", f"speech failed: {error}", duration_s=duration, audio_path=path)
+        elif stream is None and not pb.cancel.is_set():
+            self._event(item, "dropped", "the synthesiser produced no audible audio")
         elif pb.cancel.is_set():
             by = pb.cut_by
             cut_ms = None

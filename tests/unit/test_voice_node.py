@@ -160,3 +160,35 @@ def test_crossing_unknown_earcon(h):
     h.peer.publish("crossroad/state", state)
     ev = h.wait(lambda e: e.event == "earcon" and e.text == "cannot judge tone")
     assert "UNKNOWN" in ev.reason
+
+
+def test_node_earcon_track_has_intended_rate_and_pan(tmp_path):
+    """Listen to what the node wrote: a hazard 1 m ahead-right beeps at the 1 m rate, panned right."""
+    import glob
+    import wave
+
+    import numpy as np
+
+    from services.voice import earcons as E
+    from services.voice.backends import WavSink
+
+    net = FakeNetwork()
+    bus, peer = FakeBus("wg0", net), FakeBus("wg0", net)
+    stop = StopFlag()
+    node = VoiceNode(bus, VoiceConfig(watched=[]), SilentBackend(), WavSink(tmp_path), stop).start()
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.6:
+            peer.publish("obstacles/hazards", _obstacles(1.0, 45.0))
+            time.sleep(0.03)
+        time.sleep(0.8)  # stale -> the tone stops and the file is closed
+    finally:
+        node.close()
+    files = glob.glob(str(tmp_path / "*earcons.wav"))
+    assert len(files) == 1
+    with wave.open(files[0]) as w:
+        x = np.frombuffer(w.readframes(w.getnframes()), dtype="<i2").reshape(-1, w.getnchannels())
+        sr = w.getframerate()
+    a = E.analyse(x[: int(1.4 * sr)], sr)
+    assert a.mean_period_s == pytest.approx(E.beep_period_s(1.0), rel=0.05)
+    assert a.pan > 0.5

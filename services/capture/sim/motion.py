@@ -131,7 +131,8 @@ class Walker:
 
     def __init__(self, legs: list[Leg], duration_s: float, gait: GaitParams | None = None, seed: int = 0,
                  start_xy: tuple[float, float] = (0.0, 0.0), start_heading_deg: float = 90.0,
-                 start_delay_s: float = 1.0, ground_z_m: float = 0.0):
+                 start_delay_s: float = 1.0, ground_z_m: float = 0.0,
+                 ground_steps: list[tuple[float, float, float]] | None = None):
         self.gait = g = gait or GaitParams()
         self.legs = list(legs)
         self.duration_s = float(duration_s)
@@ -284,7 +285,12 @@ class Walker:
         fwd = np.stack([np.cos(psi), np.sin(psi), np.zeros(n)], 1)
         left = np.stack([-np.sin(psi), np.cos(psi), np.zeros(n)], 1)
         neck_h = g.camera_height_m - g.neck_to_camera_m[2]
-        pivot = np.stack([x, y, np.full(n, ground_z_m + neck_h)], 1) + fwd * surge[:, None] + left * sway[:, None]
+        # Ground under the walker: steps down/up a kerb as (s_at_m, dz_m, over_m) along the route.
+        ground = np.full(n, float(ground_z_m))
+        for s_at, dz, over in ground_steps or []:
+            ground += dz * _raised((s - s_at) / max(over, 1e-3))
+        self.ground = ground
+        pivot = np.stack([x, y, ground + neck_h], 1) + fwd * surge[:, None] + left * sway[:, None]
         pivot[:, 2] += bob
         R_head = _rot_z(psi + yaw_h) @ _rot_y(-pitch) @ _rot_x(roll)  # FLU head -> world
         cam = pivot + R_head @ np.asarray(g.neck_to_camera_m)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.capture.sim.world import MIP_LEVELS, NEAR_M, TEXTURE_SIZE, Primitive, World
+from services.capture.sim.world import MIP_LEVELS, NEAR_M, TEXTURE_SIZE, Box, Primitive, World
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,12 @@ class Renderer:
         lo = np.empty((n, 3))
         hi = np.empty((n, 3))
         unbounded = np.zeros(n, bool)
+        hidden = np.zeros(n, bool)
         for i, p in enumerate(prims):
+            if not p.visible:
+                hidden[i] = True
+                lo[i] = hi[i] = 0.0
+                continue
             bb = _cached_aabb(p)
             if bb is None:
                 unbounded[i] = True
@@ -182,6 +187,8 @@ class Renderer:
         v0 = np.maximum(0, np.floor(v.min(1))).astype(int)
         v1 = np.minimum(intr.height, np.ceil(v.max(1)).astype(int) + 1)
         for i in range(n):
+            if hidden[i]:
+                continue
             if unbounded[i]:
                 out[i] = (0, intr.height, 0, intr.width)
             elif all_front[i]:
@@ -202,15 +209,18 @@ class Renderer:
         lab = np.zeros((h, w), np.int16)
         plist = self.world.prims if prims is None else prims
         rects = self.rects(R, o, plist)
-        for i, (p, rect) in enumerate(zip(plist, rects)):
-            if rect is None:
-                continue
-            v0, v1, u0, u1 = rect
-            t = p.intersect(o, dx[v0:v1, u0:u1], dy[v0:v1, u0:u1], dz[v0:v1, u0:u1])
-            tb = tbest[v0:v1, u0:u1]
-            m = t < tb
-            np.copyto(tb, t, where=m)
-            np.copyto(lab[v0:v1, u0:u1], np.int16(i + 1), where=m)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ix, iy, iz = np.float32(1.0) / dx, np.float32(1.0) / dy, np.float32(1.0) / dz
+            for i, (p, rect) in enumerate(zip(plist, rects)):
+                if rect is None:
+                    continue
+                v0, v1, u0, u1 = rect
+                win = (slice(v0, v1), slice(u0, u1))
+                t = p.intersect(o, dx[win], dy[win], dz[win], (ix[win], iy[win], iz[win]))
+                tb = tbest[win]
+                m = t < tb
+                np.copyto(tb, t, where=m)
+                np.copyto(lab[win], np.int16(i + 1), where=m)
         self.last_rects = rects
         return tbest, lab, (dx, dy, dz)
 
@@ -225,10 +235,9 @@ class Renderer:
         iv = np.floor(v * inv).astype(np.int32) & mask
         # Level k once the footprint covers 2^(k - MIP_BIAS) texels (a sum of comparisons is much
         # cheaper than log2 on every pixel).
-        fp = footprint_m * inv
-        level = np.zeros(u.shape, np.int32)
-        for k in range(1, MIP_LEVELS):
-            level += fp > np.float32(2.0 ** (k - MIP_BIAS))
+        # frexp's exponent e satisfies 2^(e-1) <= x < 2^e: level k once x >= 2^(k - MIP_BIAS).
+        _, e = np.frexp(footprint_m * np.float32(inv * 2.0**MIP_BIAS))
+        level = np.clip(e, 0, MIP_LEVELS - 1)
         flat = (level * TEXTURE_SIZE + iv) * TEXTURE_SIZE + iu
         return np.take(stack, flat)
 
@@ -274,6 +283,8 @@ class Renderer:
             px = o[0] + t * ddx
             py = o[1] + t * ddy
             pz = o[2] + t * ddz
+            if isinstance(p, Box):
+                p.__dict__["_face_hint"] = p.single_face(o)
             nx, ny, nz, uu, vv = p.surface(px, py, pz)
             dn = sdn[a0:a1]
             cos_inc = np.abs(nx * ddx + ny * ddy + nz * ddz) / dn
@@ -322,17 +333,39 @@ class Renderer:
             for k in range(3):
                 np.copyto(chans[k], (SKY_HORIZON_BGR[k] + (SKY_ZENITH_BGR[k] - SKY_HORIZON_BGR[k]) * s) * dim,
                           where=sky)
-        img = cv2.merge(chans)
         if self.color_noise:
             oy, ox = self._rng.integers(0, self._pad, 2)
-            n = self._noise_bank[oy : oy + h, ox : ox + w]
-            # sigma^2 = read^2 + shot * I in 8-bit DN: read ~1.2 DN, shot ~0.02 DN per DN
-            # (a small CMOS at unity gain); both scale with the analogue gain.
-            sigma = cv2.sqrt(img * np.float32(0.02) + np.float32(1.5))
+            # sigma^2 = read^2 + shot * I in 8-bit DN: read ~1.2 DN, shot ~0.02 DN per DN (a small
+            # CMOS at unity gain), both scaled by the analogue gain. Luminance noise (common to the
+            # three channels, as after demosaicing) plus a weaker independent chroma part.
+            lum = (chans[0] + chans[1] + chans[2]) * np.float32(1.0 / 3.0)
+            sigma = cv2.sqrt(lum * np.float32(0.02) + np.float32(1.5))
             if cam_gain != 1.0:
                 sigma *= np.float32(cam_gain)
-            img += n * sigma
-        return cv2.convertScaleAbs(img), depth, lab
+            nl = self._noise_bank[oy : oy + h, ox : ox + w, 0] * sigma
+            for k in range(3):
+                chans[k] += nl
+                if k:
+                    chans[k] += self._noise_bank[oy : oy + h, ox : ox + w, k] * np.float32(0.8)
+        img = cv2.merge([cv2.convertScaleAbs(c) for c in chans])
+        return img, depth, lab
+
+    def silhouette_px(self, T_world_camera: np.ndarray, prims: list[Primitive], box: list[float]) -> int:
+        """Pixels inside ``box`` (x1, y1, x2, y2) where ``prims`` alone would be hit (no occluders)."""
+        T = np.asarray(T_world_camera, np.float64)
+        R = T[:3, :3].astype(np.float32)
+        o = T[:3, 3]
+        u0, v0 = max(0, int(box[0])), max(0, int(box[1]))
+        u1, v1 = min(self.intr.width, int(box[2]) + 1), min(self.intr.height, int(box[3]) + 1)
+        if u0 >= u1 or v0 >= v1:
+            return 0
+        uu, vv = self._u[u0:u1], self._v[v0:v1]
+        dirs = [(R[k, 1] * vv + R[k, 2])[:, None] + (R[k, 0] * uu)[None, :] for k in range(3)]
+        hit = np.zeros((v1 - v0, u1 - u0), bool)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for p in prims:
+                hit |= np.isfinite(p.intersect(o, *dirs))
+        return int(hit.sum())
 
     def fill_map(self, labels: np.ndarray) -> np.ndarray:
         """Per-pixel depth fill fraction of the material hit (1 where nothing is hit)."""
@@ -446,8 +479,8 @@ class DepthNoise:
 
         drop = ~valid | (zn < self.min_m) | (zn > self.max_m)
         # Left invalid band: u < f*B/z.
-        with np.errstate(divide="ignore"):
-            disp = np.where(valid, fb / np.maximum(z, np.float32(1e-3)), np.float32(0.0))
+        disp = np.zeros_like(z)
+        np.divide(fb, z, out=disp, where=valid)
         cols = np.arange(w, dtype=np.float32)[None, :]
         drop |= cols < disp
         # Occlusion shadow: pixel x (disparity d) is hidden if some x' > x has x' - d' <= x - d.

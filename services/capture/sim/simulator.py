@@ -215,7 +215,7 @@ class Simulator:
         self.params = SimParams(**{k: v for k, v in params.items() if k in common_names})
         self.scenario_params = {**spec.defaults, **{k: v for k, v in params.items() if k in spec.defaults}}
         P = self.params
-        self.scene: Scene = spec.build(self.seed, self.scenario_params)
+        self.scene: Scene = spec.build(self.seed, {**self.scenario_params, "_duration_s": self.duration_s})
         self.world = self.scene.world
         gait = GaitParams(user_height_m=P.user_height_m, speed_mps=P.speed_mps, step_hz=P.step_hz,
                           bob_pp_m=P.bob_pp_m, sway_m=P.sway_m, pitch_deg=P.pitch_deg,
@@ -223,7 +223,7 @@ class Simulator:
                           turn_radius_m=P.turn_radius_m)
         delay = self.scene.start_delay_s if P.start_delay_s is None else P.start_delay_s
         self.walker = Walker(self.scene.legs, self.duration_s, gait, self.seed, self.scene.start_xy,
-                             self.scene.start_heading_deg, delay, self.scene.ground_z_m)
+                             self.scene.start_heading_deg, delay, self.scene.ground_z_m, self.scene.ground_steps)
         rng = np.random.default_rng([self.seed, 99991])
         self._rng = rng
         # Cameras: true intrinsics and what is reported (imperfect calibration).
@@ -349,24 +349,25 @@ class Simulator:
             fill = self.renderer.fill_map(labels) if P.depth_holes else None
             depth_mm = self.depth_noise.apply(depth, fill, self.renderer.last_cos)
             side = {}
-            side_T = {}
+            side_T = {name: T @ self.T_front_side[name] for name in ("left", "right")}
+            labels_by_cam = {"front": labels}
             for name in side_cameras:
-                Ts = T @ self.T_front_side[name]
-                side_T[name] = Ts
-                img, _, _ = self.side_renderer(name).render(Ts)
+                img, _, lab_s = self.side_renderer(name).render(side_T[name])
                 side[name] = img
+                labels_by_cam[name] = lab_s
             events = []
             while event_i < len(self._events) and self._events[event_i][0] <= t:
                 events.append(self._events[event_i][1])
                 event_i += 1
-            truth = self._truth(t, T, labels, events, side_T)
+            truth = self._truth(t, T, labels_by_cam, events, side_T)
             truth["true_stamp_ns"] = true_ns
             yield SimFrame(seq, stamp_ns, color, depth_mm, imu, side, truth,
                            labels if keep_labels else None, depth if keep_labels else None)
 
-    def _truth(self, t: float, T: np.ndarray, labels: np.ndarray, events: list[str],
+    def _truth(self, t: float, T: np.ndarray, labels_by_cam: dict[str, np.ndarray], events: list[str],
                side_T: dict[str, np.ndarray]) -> dict[str, Any]:
         w = self.walker
+        labels = labels_by_cam["front"]
         heading = w.sample("heading", t)
         cam = T[:3, 3]
         counts = np.bincount(labels.ravel(), minlength=len(self.world.prims) + 1)
@@ -380,7 +381,9 @@ class Simulator:
             hazards.append(hazard_truth(h, (cam[0], cam[1]), heading, obj_px.get(h.obj, 0) >= IN_VIEW_MIN_PX))
         vehicles = []
         if self.scene.traffic is not None:
-            vehicles = self.scene.traffic.truth(t, T, side_T, self.true_intrinsics, labels, self.world, cam, heading)
+            tr = self.scene.traffic
+            tr.renderers = {"front": self.renderer, **self._side_renderers}
+            vehicles = tr.truth(t, T, side_T, self.true_intrinsics, labels_by_cam, self.world, cam, heading, side_T)
         pitch, roll = _pitch_roll_deg(T[:3, :3])
         return {
             "scenario": self.scenario,
@@ -394,7 +397,7 @@ class Simulator:
             "speed_mps": float(w.sample("speed", t)),
             "pitch_deg": pitch,
             "roll_deg": roll,
-            "camera_height_m": float(cam[2] - self.scene.ground_z_m),
+            "camera_height_m": float(cam[2] - w.sample("ground", t)),
         }
 
     def trajectory_tum(self) -> list[str]:

@@ -201,12 +201,15 @@ class Primitive:
     material: str = "wall_noise"
     obj: str = ""
     tag: str = "static"
+    #: False hides the primitive (far-away vehicles): the renderer skips it.
+    visible: bool = True
 
     def aabb(self) -> tuple[np.ndarray, np.ndarray] | None:
         """World axis-aligned bounds (lo, hi), or None when unbounded (render everywhere)."""
         raise NotImplementedError
 
-    def intersect(self, origin: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray) -> np.ndarray:
+    def intersect(self, origin: np.ndarray, dx: np.ndarray, dy: np.ndarray, dz: np.ndarray,
+                  inv: tuple | None = None) -> np.ndarray:
         """Ray parameter of the first hit in front of the origin, ``inf`` for a miss (float32)."""
         raise NotImplementedError
 
@@ -230,9 +233,12 @@ class Plane(Primitive):
         x0, x1, y0, y1 = self.bounds_m
         return np.array([x0, y0, self.z_m]), np.array([x1, y1, self.z_m])
 
-    def intersect(self, origin, dx, dy, dz):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.float32(self.z_m - origin[2]) / dz
+    def intersect(self, origin, dx, dy, dz, inv=None):
+        if inv is not None:
+            t = np.float32(self.z_m - origin[2]) * inv[2]
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = np.float32(self.z_m - origin[2]) / dz
         t[~(t > NEAR_M)] = np.inf  # behind, parallel (nan) or seen from the wrong side
         if self.bounds_m is not None:
             x0, x1, y0, y1 = self.bounds_m
@@ -272,6 +278,18 @@ class Box(Primitive):
     def rotation(self) -> np.ndarray:
         return _rot_z(math.radians(self.yaw_deg))
 
+    def single_face(self, origin) -> tuple[int, float] | None:
+        """(axis, sign) of the only face visible from ``origin`` (axis-aligned boxes), else None."""
+        if self.yaw_deg != 0.0:
+            return None
+        c = self.center_m
+        o = (origin[0] - c[0], origin[1] - c[1], origin[2] - c[2])
+        out = [abs(o[i]) > self.size_m[i] / 2 for i in range(3)]
+        if sum(out) != 1:
+            return None
+        i = out.index(True)
+        return i, 1.0 if o[i] > 0 else -1.0
+
     def corners(self) -> np.ndarray:
         h = np.asarray(self.size_m, float) / 2
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
@@ -281,24 +299,47 @@ class Box(Primitive):
         c = self.corners()
         return c.min(axis=0), c.max(axis=0)
 
-    def intersect(self, origin, dx, dy, dz):
-        c = np.asarray(self.center_m, np.float64)
-        o = np.asarray(origin, np.float64) - c
+    def intersect(self, origin, dx, dy, dz, inv=None):
+        """Slab test; ``inv`` = (1/dx, 1/dy, 1/dz) precomputed by the caller (axis-aligned boxes)."""
+        c = self.center_m
+        o = (origin[0] - c[0], origin[1] - c[1], origin[2] - c[2])
         if self.yaw_deg != 0.0:
             cs, sn = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
-            o = np.array([cs * o[0] + sn * o[1], -sn * o[0] + cs * o[1], o[2]])
+            o = (cs * o[0] + sn * o[1], -sn * o[0] + cs * o[1], o[2])
             lx = np.float32(cs) * dx + np.float32(sn) * dy
             ly = np.float32(-sn) * dx + np.float32(cs) * dy
             dirs = (lx, ly, dz)
+            with np.errstate(divide="ignore"):
+                invs = (np.float32(1.0) / lx, np.float32(1.0) / ly,
+                        inv[2] if inv is not None else np.float32(1.0) / dz)
         else:
             dirs = (dx, dy, dz)
-        h = np.asarray(self.size_m, np.float64) / 2
+            if inv is not None:
+                invs = inv
+            else:
+                with np.errstate(divide="ignore"):
+                    invs = (np.float32(1.0) / dx, np.float32(1.0) / dy, np.float32(1.0) / dz)
+        h = [s / 2 for s in self.size_m]
+        outside = [abs(o[i]) > h[i] for i in range(3)]
+        if sum(outside) == 1:
+            # The camera is inside the slabs of two axes: only one face (of the third) can be hit.
+            i = outside.index(True)
+            j, k = [a for a in range(3) if a != i]
+            face = h[i] if o[i] > 0 else -h[i]
+            dirs_ = dirs
+            with np.errstate(invalid="ignore"):
+                t = np.float32(face - o[i]) * invs[i]
+                qj = np.abs(np.float32(o[j]) + t * dirs_[j])
+                qk = np.abs(np.float32(o[k]) + t * dirs_[k])
+                miss = ~((qj <= np.float32(h[j])) & (qk <= np.float32(h[k])) & (t > NEAR_M))
+            t[miss] = np.inf
+            return t
         tmin = tmax = None
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(invalid="ignore"):
             for i in range(3):
-                inv = np.float32(1.0) / dirs[i]
-                t1 = np.float32(-h[i] - o[i]) * inv
-                t2 = np.float32(h[i] - o[i]) * inv
+                inv_i = invs[i]
+                t1 = np.float32(-h[i] - o[i]) * inv_i
+                t2 = np.float32(h[i] - o[i]) * inv_i
                 lo = np.minimum(t1, t2)
                 hi = np.maximum(t1, t2, out=t1)
                 if tmin is None:
@@ -320,6 +361,19 @@ class Box(Primitive):
             cs, sn = np.float32(math.cos(math.radians(self.yaw_deg))), np.float32(math.sin(math.radians(self.yaw_deg)))
             qx, qy = cs * qx + sn * qy, -sn * qx + cs * qy
         hx, hy, hz = (np.float32(s / 2) for s in self.size_m)
+        face = self.__dict__.get("_face_hint")
+        if face is not None and cs is None:
+            # One visible face (set by the renderer from the camera position): constant normal.
+            i, sign = face
+            one = np.ones_like(qx)
+            zero = np.zeros_like(qx)
+            n = [zero, zero, zero]
+            n[i] = one * np.float32(sign)
+            if i == 0:
+                return n[0], n[1], n[2], qy + hy, qz + hz
+            if i == 1:
+                return n[0], n[1], n[2], qx + hx, qz + hz
+            return n[0], n[1], n[2], qx + hx, qy + hy
         rx, ry, rz = np.abs(qx) / hx, np.abs(qy) / hy, np.abs(qz) / hz
         on_x = (rx >= ry) & (rx >= rz)
         on_y = ~on_x & (ry >= rz)
@@ -354,7 +408,7 @@ class Cylinder(Primitive):
         r = self.radius_m
         return np.array([x - r, y - r, self.z0_m]), np.array([x + r, y + r, self.z1_m])
 
-    def intersect(self, origin, dx, dy, dz):
+    def intersect(self, origin, dx, dy, dz, inv=None):
         ox = np.float32(origin[0] - self.center_m[0])
         oy = np.float32(origin[1] - self.center_m[1])
         r2 = np.float32(self.radius_m**2)
@@ -471,6 +525,11 @@ class Lighting:
     sky: bool = False
 
 
+#: Textures shared between worlds of the same seed (building one costs ~50 ms); FIFO bounded.
+_TEXTURE_CACHE: dict[tuple, list[np.ndarray]] = {}
+_TEXTURE_CACHE_MAX = 96
+
+
 class World:
     """A list of primitives, materials (with textures built from ``seed``), lighting, hazards."""
 
@@ -501,9 +560,15 @@ class World:
         if pyr is None:
             m = self.materials[name]
             idx = self.material_index[name]
-            rng = np.random.default_rng([self.seed, idx, 104729])
-            tex = 1.0 + m.contrast * make_texture(m.kind, rng)
-            pyr = mip_pyramid(np.clip(tex, 0.05, 3.0))
+            key = (m.kind, m.contrast, self.seed, idx)
+            pyr = _TEXTURE_CACHE.get(key)
+            if pyr is None:
+                rng = np.random.default_rng([self.seed, idx, 104729])
+                tex = 1.0 + m.contrast * make_texture(m.kind, rng)
+                pyr = mip_pyramid(np.clip(tex, 0.05, 3.0))
+                if len(_TEXTURE_CACHE) >= _TEXTURE_CACHE_MAX:
+                    _TEXTURE_CACHE.pop(next(iter(_TEXTURE_CACHE)))
+                _TEXTURE_CACHE[key] = pyr
             self._textures[name] = pyr
         return pyr
 

@@ -1,0 +1,330 @@
+"""End-to-end latency: a depth frame entering the bus at capture -> the voice event of the warning.
+
+    .venv/bin/python bench/e2e.py                    # one host: obstacles + voice as processes, loopback
+    .venv/bin/python bench/e2e.py --mode compose     # across the compose roles (headset <-> belt-pack, TLS)
+    .venv/bin/python bench/e2e.py --mode both --trials 20
+
+The driver plays capture: it publishes ``camera/front/info``, ``camera/front/imu`` (camera at rest)
+and ``camera/front/depth`` at 30 Hz, rendered analytically (``services.obstacles.synth``): a clear
+floor, then suddenly an obstacle 1.5 m ahead (or a step down 1.5 m ahead, alternating, so the two
+warnings' keys each wait out voice's same-key cooldown). The latency of a trial is from the
+publication of the first frame showing the hazard to the arrival, at the driver, of voice's
+``voice/event`` "started" for the spoken warning (category ``obstacle``); the earcon (the hazard
+tone, if voice plays one) is timed too. In compose mode the driver runs in a container in the
+headset's network namespace: frames go headset -> TLS -> belt-pack (obstacles), the request comes
+back belt-pack -> TLS -> headset (voice). One clock (the driver's) times both ends.
+
+Targets (issue 6): median < 100 ms, p99 < 200 ms. Results: a table on stdout, JSON in
+``results/e2e.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+TARGET_MEDIAN_MS, TARGET_P99_MS = 100.0, 200.0
+FPS = 30.0
+#: Camera 1.4 m above the floor (chest mount), pitched 25 degrees down: sees the floor from ~1 m.
+CAMERA_HEIGHT_M, PITCH_DEG = 1.4, 25.0
+HAZARD_AHEAD_M = 1.5
+#: Clear floor before each hazard (lets obstacles forget the last one), and the longest a trial waits.
+CLEAR_S, TRIAL_TIMEOUT_S = 1.5, 2.0
+#: Voice's same-key cooldown is 5 s: two hazard kinds alternate, so each key comes back after
+#: 2 * (CLEAR_S + time to the warning + HOLD_S) > 5 s.
+HOLD_S = 1.2
+DEVICE = "wg0"
+
+
+# ----------------------------------------------------------------------------------------------------
+# The driver (runs here in host mode, in a container in compose mode)
+# ----------------------------------------------------------------------------------------------------
+
+
+def render_frames():
+    import numpy as np
+
+    from services.obstacles import synth
+
+    T = synth.camera_pose(0.0, 0.0, CAMERA_HEIGHT_M, pitch_deg=PITCH_DEG)
+    clear = synth.render_depth(synth.Scene(), T)
+    box = synth.render_depth(synth.Scene(boxes=[(-0.3, 0.3, HAZARD_AHEAD_M, HAZARD_AHEAD_M + 0.4, 0.0, 0.8)]), T)
+    step = synth.render_depth(synth.Scene(step_y_m=HAZARD_AHEAD_M, step_depth_m=0.2), T)
+    accel = synth.accel_at_rest(T)
+    units = 0.001
+    to_u16 = lambda d: np.clip(np.round(d / units), 0, 65535).astype(np.uint16)  # noqa: E731
+    return {"clear": to_u16(clear), "box": to_u16(box), "step": to_u16(step)}, accel, units, synth.D455_640
+
+
+def percentile(values: list[float], q: float) -> float:
+    s = sorted(values)
+    if not s:
+        return math.nan
+    k = (len(s) - 1) * q
+    lo, hi = math.floor(k), math.ceil(k)
+    return s[lo] + (s[hi] - s[lo]) * (k - lo)
+
+
+def drive(bus, trials: int, warmup_s: float = 3.0) -> dict:
+    """Publish frames, time the warnings. Returns the per-trial latencies (ms)."""
+    from schemas.images import depth_msg
+    from schemas.messages import CameraInfo, Header, ImuBatch
+
+    frames, accel, units, intr = render_frames()
+    info = CameraInfo(Header(0, time.time_ns(), "front"), "front", intr.width, intr.height, intr.fx, intr.fy,
+                      intr.cx, intr.cy, depth_units_m=units)
+    events: list[tuple[int, dict]] = []
+    lock = threading.Lock()
+
+    def on_event(_key, msg) -> None:
+        with lock:
+            events.append((time.time_ns(), {"event": msg.event, "category": msg.category, "text": msg.text,
+                                            "latency_ms": msg.latency_ms}))
+
+    bus.subscribe("voice/event", on_event)
+    seq = 0
+    period = 1.0 / FPS
+    next_t = time.monotonic()
+
+    def publish(kind: str) -> int:
+        nonlocal seq, next_t
+        now_ns = time.time_ns()
+        hdr = Header(seq, now_ns, "front")
+        if seq % int(FPS) == 0:
+            bus.publish("camera/front/info", CameraInfo(hdr, "front", info.width, info.height, info.fx_px, info.fy_px,
+                                                        info.cx_px, info.cy_px, depth_units_m=units))
+        bus.publish("camera/front/imu", ImuBatch(hdr, [now_ns], [list(map(float, accel))], [[0.0, 0.0, 0.0]]))
+        bus.publish("camera/front/depth", depth_msg(hdr, frames[kind], units, compress=bus.compress_images))
+        seq += 1
+        next_t += period
+        time.sleep(max(0.0, next_t - time.monotonic()))
+        return now_ns
+
+    def run_for(kind: str, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            publish(kind)
+
+    run_for("clear", warmup_s)
+    results = []
+    for i in range(trials):
+        run_for("clear", CLEAR_S)
+        kind = "box" if i % 2 == 0 else "step"
+        with lock:
+            events.clear()
+        t0 = publish(kind)
+        speech = earcon = None
+        end = time.monotonic() + TRIAL_TIMEOUT_S
+        while time.monotonic() < end and speech is None:
+            publish(kind)
+            with lock:
+                for t, e in events:
+                    if e["event"] == "started" and e["category"] == "obstacle" and speech is None:
+                        speech = (t - t0) / 1e6
+                    if e["event"] == "earcon" and earcon is None and t >= t0:
+                        earcon = (t - t0) / 1e6
+        run_for(kind, HOLD_S)
+        results.append({"trial": i, "hazard": kind, "speech_ms": speech, "earcon_ms": earcon})
+        print(f"  trial {i:2d} {kind:4s} speech {speech if speech is None else round(speech, 1)} ms"
+              f"  earcon {earcon if earcon is None else round(earcon, 1)} ms", file=sys.stderr, flush=True)
+    return {"trials": results}
+
+
+def summarize(label: str, trials: list[dict]) -> dict:
+    ok = [t["speech_ms"] for t in trials if t["speech_ms"] is not None]
+    ear = [t["earcon_ms"] for t in trials if t["earcon_ms"] is not None]
+    row = {"mode": label, "trials": len(trials), "warned": len(ok),
+           "median_ms": statistics.median(ok) if ok else math.nan, "p99_ms": percentile(ok, 0.99),
+           "max_ms": max(ok) if ok else math.nan,
+           "earcon_median_ms": statistics.median(ear) if ear else None, "earcon_p99_ms": percentile(ear, 0.99) if ear else None}
+    row["meets_target"] = bool(ok) and len(ok) == len(trials) and row["median_ms"] < TARGET_MEDIAN_MS \
+        and row["p99_ms"] < TARGET_P99_MS
+    return row
+
+
+def main_driver(argv: list[str]) -> int:
+    from wayguide.bus import ZenohBus, add_bus_arguments, bus_config_from_args
+
+    p = argparse.ArgumentParser(prog="e2e.py driver")
+    p.add_argument("--trials", type=int, default=20)
+    p.add_argument("--warmup-s", type=float, default=3.0)
+    add_bus_arguments(p)
+    args = p.parse_args(argv)
+    bus = ZenohBus(bus_config_from_args(args))
+    try:
+        out = drive(bus, args.trials, args.warmup_s)
+    finally:
+        bus.close()
+    print("E2E_RESULT " + json.dumps(out), flush=True)
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------------
+# Host mode: obstacles and voice as processes on loopback
+# ----------------------------------------------------------------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_host(trials: int) -> list[dict]:
+    from wayguide.bus import BusConfig, ZenohBus
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    bus = ZenohBus(BusConfig(device=DEVICE, listen=[endpoint]))
+    env = {**os.environ, "WAYGUIDE_VOICE_OUTPUT": "null", "PYTHONUNBUFFERED": "1"}
+    env.pop("WAYGUIDE_CONFIG", None)
+    logs = Path(tempfile.mkdtemp(prefix="e2e-"))
+    procs = []
+    try:
+        for svc in ("obstacles", "voice"):
+            extra = ["--camera-height", str(CAMERA_HEIGHT_M)] if svc == "obstacles" else []
+            procs.append(subprocess.Popen([sys.executable, "-m", "wayguide.cli", svc, "--device", DEVICE,
+                                           "--connect", endpoint, *extra], cwd=REPO, env=env,
+                                          stdout=open(logs / f"{svc}.log", "w"), stderr=subprocess.STDOUT))
+        wait_alive(bus, ["obstacles", "voice"], 60, procs, logs)
+        return drive(bus, trials)["trials"]
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        bus.close()
+
+
+def wait_alive(bus, services: list[str], timeout_s: float, procs, logs: Path) -> None:
+    seen: set[str] = set()
+    bus.watch_alive(lambda s, a: seen.add(s) if a else seen.discard(s))
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if set(services) <= seen:
+            return
+        dead = [p for p in procs if p.poll() is not None]
+        if dead:
+            break
+        time.sleep(0.2)
+    tails = {f.name: f.read_text()[-1500:] for f in logs.glob("*.log")}
+    raise SystemExit(f"e2e: services not alive ({sorted(seen)} of {services}): {tails}")
+
+
+# ----------------------------------------------------------------------------------------------------
+# Compose mode: the driver in the headset pod, obstacles on the belt-pack, voice on the headset
+# ----------------------------------------------------------------------------------------------------
+
+
+def compose_cmd() -> list[str]:
+    for cmd in (["docker", "compose"], ["docker-compose"]):
+        if shutil.which(cmd[0]) and subprocess.run([*cmd, "version"], capture_output=True).returncode == 0:
+            return cmd
+    raise SystemExit("e2e: no compose command (docker compose / docker-compose)")
+
+
+def run_compose(trials: int, keep: bool) -> list[dict]:
+    from wayguide.certs import make_device_certs
+
+    image = subprocess.run(["bash", str(REPO / "docker" / "build.sh")], cwd=REPO, capture_output=True, text=True,
+                           check=True).stdout.strip().splitlines()[-1]
+    tmp = Path(tempfile.mkdtemp(prefix="e2e-compose-"))
+    certs = tmp / DEVICE
+    make_device_certs(DEVICE, certs)
+    for p in [certs, *certs.iterdir()]:
+        if os.geteuid() == 0:
+            os.chown(p, 1000, 1000)
+        else:
+            p.chmod(0o755 if p.is_dir() else 0o644)
+    project = f"wge2e{os.getpid()}"
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith(("WG_", "COMPOSE_"))},
+           "COMPOSE_PROJECT_NAME": project, "WG_IMAGE": image, "WG_CERTS": str(certs), "WG_DEVICE": DEVICE,
+           "WG_RECORDINGS": str(tmp)}
+    cc = [*compose_cmd(), "-f", str(REPO / "compose.yaml")]
+    services = ["headset", "beltpack", "router-headset", "router-beltpack", "obstacles", "voice"]
+    try:
+        subprocess.run([*cc, "up", "-d", "--no-build", *services], cwd=REPO, env=env, check=True, capture_output=True)
+        wait_healthy(project, ["router-headset", "router-beltpack", "obstacles", "voice"], 180)
+        pod = f"{project}_headset_1" if "docker-compose" in cc[0] else None
+        pod_id = subprocess.run(["docker", "ps", "-q", "--filter", f"label=com.docker.compose.project={project}",
+                                 "--filter", "label=com.docker.compose.service=headset"], capture_output=True,
+                                text=True, check=True).stdout.split()[0] if pod is None else pod
+        run = subprocess.run(
+            ["docker", "run", "--rm", "--network", f"container:{pod_id}", "-v", f"{REPO / 'bench'}:/bench:ro",
+             "-e", f"WAYGUIDE_BUS_DEVICE={DEVICE}", "-e", "WAYGUIDE_BUS_MODE=client",
+             "-e", "WAYGUIDE_BUS_CONNECT=tcp/127.0.0.1:7447", "--entrypoint", "python", image,
+             "/bench/e2e.py", "--mode", "driver", "--trials", str(trials)],
+            capture_output=True, text=True, timeout=600)
+        sys.stderr.write(run.stderr[-4000:])
+        for line in run.stdout.splitlines():
+            if line.startswith("E2E_RESULT "):
+                return json.loads(line[len("E2E_RESULT "):])["trials"]
+        raise SystemExit(f"e2e: the driver container gave no result (rc {run.returncode})")
+    finally:
+        if not keep:
+            subprocess.run([*cc, "down", "-v", "-t", "2"], cwd=REPO, env=env, capture_output=True)
+
+
+def wait_healthy(project: str, services: list[str], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    status = {}
+    while time.monotonic() < deadline:
+        for s in services:
+            ids = subprocess.run(["docker", "ps", "-q", "--filter", f"label=com.docker.compose.project={project}",
+                                  "--filter", f"label=com.docker.compose.service={s}"], capture_output=True,
+                                 text=True).stdout.split()
+            status[s] = subprocess.run(["docker", "inspect", "-f", "{{.State.Health.Status}}", ids[0]],
+                                       capture_output=True, text=True).stdout.strip() if ids else "missing"
+        if all(v == "healthy" for v in status.values()):
+            return
+        time.sleep(2)
+    raise SystemExit(f"e2e: compose services not healthy in {timeout_s:.0f} s: {status}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:2] == ["--mode", "driver"]:
+        return main_driver(argv[2:])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--mode", choices=["host", "compose", "both"], default="host")
+    p.add_argument("--trials", type=int, default=20)
+    p.add_argument("--keep", action="store_true", help="leave the compose stack up")
+    p.add_argument("--out", default=str(REPO / "results" / "e2e.json"))
+    args = p.parse_args(argv)
+    rows = []
+    if args.mode in ("host", "both"):
+        rows.append(summarize("one host (loopback)", run_host(args.trials)))
+    if args.mode in ("compose", "both"):
+        rows.append(summarize("compose headset<->belt-pack (mTLS)", run_compose(args.trials, args.keep)))
+    print(f"{'mode':38s} {'warned':>8s} {'median ms':>10s} {'p99 ms':>8s} {'max ms':>8s} {'earcon med':>10s}  target")
+    for r in rows:
+        ear = "-" if r["earcon_median_ms"] is None else f"{r['earcon_median_ms']:.1f}"
+        print(f"{r['mode']:38s} {r['warned']:>3d}/{r['trials']:<4d} {r['median_ms']:10.1f} {r['p99_ms']:8.1f} "
+              f"{r['max_ms']:8.1f} {ear:>10s}  {'met' if r['meets_target'] else 'NOT met'}")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"target": {"median_ms": TARGET_MEDIAN_MS, "p99_ms": TARGET_P99_MS}, "rows": rows,
+                               "cpu_count": os.cpu_count(), "time": time.strftime("%Y-%m-%dT%H:%M:%S")}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

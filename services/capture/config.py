@@ -1,0 +1,62 @@
+"""Capture configuration: section ``[capture]`` of the TOML file, env ``WAYGUIDE_CAPTURE_*``, flags."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from wayguide.errors import ConfigError
+
+SOURCES = ("realsense", "bag", "webcam", "sim", "replay")
+
+
+@dataclass
+class CaptureConfig:
+    source: str = "realsense"
+    #: bag/replay file, or the webcam spec (index, /dev/videoN or a video file) of --source webcam.
+    file: str = ""
+    #: Pace files at their recorded rate; False: as fast as the consumers take them.
+    realtime: bool = True
+    loop: bool = False
+    #: Stay up (heartbeat, state, control) after the end of a file instead of exiting.
+    hold: bool = False
+    #: Side webcams: device index, /dev/videoN or a video file; "" = none.
+    left: str = ""
+    right: str = ""
+    #: Nominal horizontal field of view of uncalibrated webcams (typical USB webcam ~60-78 deg).
+    webcam_hfov_deg: float = 60.0
+    width: int = 640
+    height: int = 480
+    fps: int = 30
+    serial: str = ""
+    imu: bool = True
+    #: Simulator scenario/seed/duration, and which side images it renders.
+    scenario: str = "corridor"
+    seed: int = 0
+    duration_s: float = 60.0
+    sim_sides: list[str] = field(default_factory=lambda: ["left", "right"])
+    #: Stop after this many front frames (0 = no limit).
+    max_frames: int = 0
+    #: Wait this long after start-up before the first frame (lets subscribers connect).
+    start_delay_s: float = 0.0
+    #: CameraInfo period (also sent at start and when a camera is enabled).
+    info_period_s: float = 1.0
+    #: camera/state period (also sent on every change).
+    state_period_s: float = 1.0
+    #: Longest wait between reopen attempts of a lost device.
+    reconnect_max_backoff_s: float = 5.0
+
+    def validate(self) -> None:
+        if self.source not in SOURCES:
+            raise ConfigError(f"config [capture].source: expected one of {list(SOURCES)}, got {self.source!r}")
+        if self.source in ("bag", "replay", "webcam") and not self.file:
+            raise ConfigError(f"capture --source {self.source}: expected --file (a recording, or a webcam index/video)")
+        for name in ("left", "right"):
+            if getattr(self, name) and self.source in ("sim", "replay"):
+                raise ConfigError(f"capture --{name}: the {self.source} source brings its own side cameras")
+        for s in self.sim_sides:
+            if s not in ("left", "right"):
+                raise ConfigError(f"config [capture].sim_sides: expected 'left'/'right', got {s!r}")
+        if self.info_period_s <= 0 or self.state_period_s <= 0:
+            raise ConfigError("config [capture].info_period_s/state_period_s: expected > 0")
+        if self.width <= 0 or self.height <= 0 or self.fps <= 0:
+            raise ConfigError(f"config [capture]: expected positive width/height/fps, got {self.width}x{self.height}@{self.fps}")

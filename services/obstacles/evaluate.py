@@ -1,0 +1,414 @@
+"""``wayguide eval obstacles <recording> --json OUT [--overlay-out PNG]``: offline evaluation.
+
+Inputs:
+- an MCAP recording of ours (``wayguide sim`` / ``wayguide record``): camera/front/{info,depth,imu,
+  color} and, from the simulator, sim/truth (scored: recall and precision per hazard kind, distance
+  error, false hazards on frames with nothing within reach);
+- a RealSense ``.bag`` (pyrealsense2 playback, sensors on frame queues): depth is aligned to colour
+  here, the service runs on it (no IMU in such a bag: the floor comes from the depth alone);
+- ``sim:<scenario>[:seed[:duration_s]]``: the simulator run in-process (no file).
+
+Truth (SimTruth.hazards): ``ahead_m`` is the forward distance to a hazard inside the simulator's
+walking corridor, ``in_view`` whether it is seen. A frame's expected hazard is the nearest in-view
+one with ``ahead_m`` in [MIN_SCORED_M, MAX_SCORED_M]; it is found when an "ahead" hazard of the
+same group (raised / drop) is reported within max(MATCH_ABS_M, MATCH_REL * d) of it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from schemas import images
+from schemas.keys import split_key
+from schemas.messages import Header
+from services.obstacles.attitude import AttitudeEstimator
+from services.obstacles.config import ObstaclesConfig
+from services.obstacles.detector import FrameResult, ObstacleDetector
+from services.obstacles.floor import Intrinsics
+from services.obstacles.hazards import GROUP
+from services.obstacles.overlay import write_overlay
+from wayguide.config import config_path, load_section, write_effective
+from wayguide.errors import InputError, RecordingError, SchemaError
+from wayguide.logs import setup_logging
+from wayguide.node import entry_point
+
+log = logging.getLogger(__name__)
+
+MIN_SCORED_M = 0.5
+MAX_SCORED_M = 4.0
+MATCH_ABS_M = 0.35
+MATCH_REL = 0.15
+#: Frames whose truth has nothing within this horizontal range count as clear floor.
+CLEAR_RANGE_M = 5.0
+#: How long playback may take to deliver the frames of a bag before giving up.
+BAG_TIMEOUT_S = 10.0
+
+
+# ------------------------------------------------------------------------------------------
+# RealSense bag
+# ------------------------------------------------------------------------------------------
+
+
+def align_depth_to_color(depth_m: np.ndarray, d_intr, c_intr, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """Reproject a depth image (depth intrinsics) into the colour camera (nearest wins)."""
+    h, w = depth_m.shape
+    vs, us = np.nonzero(depth_m > 0)
+    z = depth_m[vs, us].astype(np.float64)
+    p = np.stack([(us - d_intr.ppx) / d_intr.fx * z, (vs - d_intr.ppy) / d_intr.fy * z, z], axis=1)
+    q = p @ rot.T + trans
+    ok = q[:, 2] > 0.05
+    q = q[ok]
+    u = np.rint(q[:, 0] / q[:, 2] * c_intr.fx + c_intr.ppx).astype(int)
+    v = np.rint(q[:, 1] / q[:, 2] * c_intr.fy + c_intr.ppy).astype(int)
+    inside = (u >= 0) & (u < c_intr.width) & (v >= 0) & (v < c_intr.height)
+    u, v, zc = u[inside], v[inside], q[inside, 2]
+    out = np.full((c_intr.height, c_intr.width), np.inf)
+    np.minimum.at(out, (v, u), zc)
+    out[~np.isfinite(out)] = 0.0
+    # Colour has the longer focal length here: one depth pixel covers several colour pixels.
+    # Close the pinholes with a 3x3 max of the valid neighbours (nearest-surface kept by min above).
+    import cv2
+
+    filled = cv2.dilate(out.astype(np.float32), np.ones((3, 3), np.uint8))
+    holes = out == 0
+    out = out.astype(np.float32)
+    out[holes] = filled[holes]
+    return out
+
+
+def read_bag(path: Path):
+    """(color_bgr, depth aligned to colour in metres, colour Intrinsics) of the first frames."""
+    try:
+        import pyrealsense2 as rs
+    except ImportError as exc:
+        raise InputError(f"reading {path}: pyrealsense2 is not importable ({exc}); install libusb-1.0-0") from None
+    import cv2
+
+    ctx = rs.context()
+    try:
+        dev = ctx.load_device(str(path))
+    except RuntimeError as exc:
+        raise RecordingError(f"bag {path}: cannot open ({exc})") from None
+    playback = dev.as_playback()
+    playback.set_real_time(False)
+    playback.pause()  # start every sensor before playback runs, or the first frames are lost
+    queues = []
+    for s in dev.query_sensors():
+        profiles = [p for p in s.get_stream_profiles() if p.stream_type() in (rs.stream.depth, rs.stream.color)]
+        if not profiles:
+            continue
+        q = rs.frame_queue(16, keep_frames=True)
+        s.open(profiles[0])
+        s.start(q)
+        queues.append((s, q))
+    playback.resume()
+    got = {}
+    t0 = time.monotonic()
+    try:
+        while len(got) < 2 and time.monotonic() - t0 < BAG_TIMEOUT_S:
+            for _, q in queues:
+                f = q.poll_for_frame()
+                if f:
+                    got.setdefault(f.get_profile().stream_type(), f)
+            time.sleep(0.005)
+        if rs.stream.depth not in got or rs.stream.color not in got:
+            raise RecordingError(f"bag {path}: expected a depth and a colour frame, got {sorted(str(k) for k in got)}")
+        d, c = got[rs.stream.depth], got[rs.stream.color]
+        d_intr = d.get_profile().as_video_stream_profile().get_intrinsics()
+        c_intr = c.get_profile().as_video_stream_profile().get_intrinsics()
+        units = d.as_depth_frame().get_units()
+        ext = d.get_profile().get_extrinsics_to(c.get_profile())
+        depth = np.asanyarray(d.get_data()).astype(np.float32) * np.float32(units)
+        color = np.asanyarray(c.get_data())
+        if c.get_profile().format() == rs.format.rgb8:
+            color = cv2.cvtColor(color, cv2.COLOR_RGB2BGR)
+        else:
+            color = color.copy()
+        rot = np.asarray(ext.rotation, float).reshape(3, 3).T  # librealsense stores column-major
+        trans = np.asarray(ext.translation, float)
+    finally:
+        for s, _ in queues:
+            s.stop()
+            s.close()
+    aligned = align_depth_to_color(depth, d_intr, c_intr, rot, trans)
+    intr = Intrinsics(c_intr.width, c_intr.height, c_intr.fx, c_intr.fy, c_intr.ppx, c_intr.ppy)
+    return color, aligned, intr
+
+
+# ------------------------------------------------------------------------------------------
+# Scoring
+# ------------------------------------------------------------------------------------------
+
+
+class Scorer:
+    def __init__(self) -> None:
+        self.per: dict[str, dict] = {}
+        self.clear_frames = 0
+        self.clear_false = 0
+        self.reports = 0
+        self.true_reports = 0
+        self.err_at_2m: list[float] = []
+        self.frames = 0
+
+    def _rec(self, kind: str) -> dict:
+        return self.per.setdefault(kind, {"expected": 0, "found": 0, "reports": 0, "true": 0, "errors": []})
+
+    def add(self, result: FrameResult, truth: list[dict]) -> None:
+        self.frames += 1
+        visible = [t for t in truth if t.get("in_view")]
+        near = [t for t in visible if (t.get("range_m") or 1e9) <= CLEAR_RANGE_M]
+        reported = list(result.hazards)
+        if not near:
+            self.clear_frames += 1
+            self.clear_false += int(bool(reported))
+        for grp in ("raised", "drop"):
+            cands = [t for t in visible if GROUP.get(t["kind"], "raised") == grp and t.get("ahead_m") is not None
+                     and MIN_SCORED_M <= t["ahead_m"] <= MAX_SCORED_M]
+            if not cands:
+                continue
+            t = min(cands, key=lambda x: x["ahead_m"])
+            kind = t.get("subtype") or t["kind"]
+            rec = self._rec(kind)
+            rec["expected"] += 1
+            d = t["ahead_m"]
+            tol = max(MATCH_ABS_M, MATCH_REL * d)
+            m = [h for h in reported if h.sector == "ahead" and GROUP[h.kind] == grp and abs(h.distance_m - d) <= tol]
+            if m:
+                rec["found"] += 1
+                rec["errors"].append(m[0].distance_m - d)
+                if 1.5 <= d <= 2.5:
+                    self.err_at_2m.append(abs(m[0].distance_m - d))
+        for h in reported:
+            self.reports += 1
+            ok = any(GROUP.get(t["kind"], "raised") == GROUP[h.kind] and
+                     abs(h.distance_m - (t.get("range_m") or 1e9)) <= max(0.5, 0.2 * h.distance_m) for t in visible)
+            if not ok and h.sector == "ahead":
+                ok = any(t.get("ahead_m") is not None and abs(h.distance_m - t["ahead_m"]) <= 0.5 for t in visible)
+            self.true_reports += int(ok)
+            if ok:
+                kind = next((t.get("subtype") or t["kind"] for t in visible
+                             if GROUP.get(t["kind"], "raised") == GROUP[h.kind]), h.kind)
+                self._rec(kind)["true"] += 1
+            self._rec_kind_reports(h)
+
+    def _rec_kind_reports(self, h) -> None:
+        self.per.setdefault("_reports_by_kind", {}).setdefault(h.kind, 0)
+        self.per["_reports_by_kind"][h.kind] += 1
+
+    def summary(self) -> dict:
+        out: dict = {"recall": {}, "precision": {}, "distance_error_median_m": {}}
+        for kind, rec in self.per.items():
+            if kind.startswith("_"):
+                continue
+            out["recall"][kind] = round(100.0 * rec["found"] / rec["expected"], 2) if rec["expected"] else None
+            out["distance_error_median_m"][kind] = (round(float(np.median(np.abs(rec["errors"]))), 4)
+                                                    if rec["errors"] else None)
+            out.setdefault("frames_expected", {})[kind] = rec["expected"]
+        out["precision_overall_pct"] = round(100.0 * self.true_reports / self.reports, 2) if self.reports else None
+        out["precision"] = {"all": out["precision_overall_pct"]}
+        out["reports_by_kind"] = self.per.get("_reports_by_kind", {})
+        out["clear_frames"] = self.clear_frames
+        out["false_hazard_frames_pct"] = (round(100.0 * self.clear_false / self.clear_frames, 2)
+                                          if self.clear_frames else None)
+        out["distance_error_m_at_2m"] = round(float(np.mean(self.err_at_2m)), 4) if self.err_at_2m else None
+        out["frames_scored"] = self.frames
+        return out
+
+
+# ------------------------------------------------------------------------------------------
+# Running over inputs
+# ------------------------------------------------------------------------------------------
+
+
+class Runner:
+    """Feeds frames to the detector as the node does (IMU filter, stamps), collects results."""
+
+    def __init__(self, cfg: ObstaclesConfig, camera_height_m: float | None = None, calibrated: bool = False) -> None:
+        self.cfg = cfg
+        self.camera_height_m = camera_height_m
+        self.calibrated = calibrated
+        self.att = AttitudeEstimator(cfg.attitude_time_constant_s, cfg.imu_stale_s)
+        self.det: ObstacleDetector | None = None
+        self.times_ms: list[float] = []
+        self.statuses: dict[str, int] = {}
+        self.last: tuple[FrameResult, np.ndarray | None] | None = None
+        self.best: tuple[int, FrameResult, np.ndarray | None] | None = None
+
+    def intrinsics(self, intr: Intrinsics) -> None:
+        if self.det is None or self.det.intr != intr:
+            self.det = ObstacleDetector(self.cfg, intr, self.camera_height_m, self.calibrated)
+
+    def frame(self, depth_m: np.ndarray, stamp_ns: int, color: np.ndarray | None) -> FrameResult:
+        if self.det is None:
+            raise InputError("obstacles eval: a depth frame came before any camera info")
+        t0 = time.perf_counter()
+        res = self.det.process(depth_m, stamp_ns, self.att.at(stamp_ns) if self.att.up is not None else None)
+        self.times_ms.append((time.perf_counter() - t0) * 1e3)
+        self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
+        self.last = (res, color)
+        score = len(res.hazards) * 10 + int(res.floor_visible)
+        if color is not None and (self.best is None or score > self.best[0]):
+            self.best = (score, res, color)
+        return res
+
+
+def _run_mcap(path: Path, runner: Runner, scorer: Scorer) -> None:
+    from schemas.keys import decode_for_key
+    from services.capture.recording import read_recording
+
+    pending: dict[int, FrameResult] = {}
+    truths: dict[int, list] = {}
+    color = None
+    bad = 0
+    for rec in read_recording(path):
+        try:
+            _, suffix = split_key(rec.key)
+        except SchemaError:
+            continue
+        if suffix not in ("camera/front/info", "camera/front/imu", "camera/front/depth", "camera/front/color",
+                          "sim/truth"):
+            continue
+        try:
+            msg = decode_for_key(rec.key, rec.payload)
+        except SchemaError as exc:
+            bad += 1
+            log.error("skipping a malformed %s message: %s", suffix, exc)
+            continue
+        if suffix == "camera/front/info":
+            runner.intrinsics(Intrinsics.from_camera_info(msg))
+            runner.att.rotation = np.asarray(msg.imu_to_camera_rotation, float).reshape(3, 3)
+        elif suffix == "camera/front/imu":
+            runner.att.update(msg.stamps_ns, msg.accel_mps2, msg.gyro_radps)
+        elif suffix == "camera/front/color":
+            color = images.color_array(msg)
+        elif suffix == "camera/front/depth":
+            res = runner.frame(images.depth_m(msg), msg.header.stamp_ns, color)
+            pending[msg.header.seq] = res
+        elif suffix == "sim/truth":
+            truths[msg.header.seq] = msg.hazards
+        for seq in [s for s in pending if s in truths]:
+            scorer.add(pending.pop(seq), truths.pop(seq))
+    if bad:
+        log.warning("%d malformed messages skipped", bad)
+
+
+def _run_sim(spec: str, runner: Runner, scorer: Scorer) -> None:
+    from services.capture.sim import Simulator
+
+    parts = spec.split(":")
+    scenario = parts[1] if len(parts) > 1 and parts[1] else "hazards"
+    seed = int(parts[2]) if len(parts) > 2 else 0
+    duration = float(parts[3]) if len(parts) > 3 else 20.0
+    sim = Simulator(scenario, seed, duration)
+    k = sim.intrinsics["front"]
+    runner.intrinsics(Intrinsics(k.width, k.height, k.fx_px, k.fy_px, k.cx_px, k.cy_px))
+    for fr in sim.frames():
+        if fr.imu:
+            runner.att.update([s[0] for s in fr.imu], [s[1] for s in fr.imu], [s[2] for s in fr.imu])
+        res = runner.frame(fr.depth_mm.astype(np.float32) * np.float32(sim.depth_units_m), fr.stamp_ns, fr.color_bgr)
+        scorer.add(res, fr.truth.get("hazards", []))
+
+
+def evaluate(source: str, cfg: ObstaclesConfig, camera_height_m: float | None = None) -> tuple[dict, Runner]:
+    scorer = Scorer()
+    calibrated = camera_height_m is not None
+    runner = Runner(cfg, camera_height_m, calibrated)
+    if source.startswith("sim:"):
+        _run_sim(source, runner, scorer)
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise InputError(f"obstacles eval: expected a recording file (.mcap, .bag) or sim:<scenario>, got {source!r}")
+        if path.suffix == ".bag":
+            color, depth, intr = read_bag(path)
+            runner.intrinsics(intr)
+            runner.frame(depth, 0, color)
+        else:
+            _run_mcap(path, runner, scorer)
+    if not runner.times_ms:
+        raise InputError(f"obstacles eval: {source} holds no front depth frames")
+    t = np.array(runner.times_ms)
+    out = scorer.summary()
+    out.update({
+        "source": source,
+        "frames": len(t),
+        "ms_per_frame_median": round(float(np.median(t)), 3),
+        "ms_per_frame_p99": round(float(np.percentile(t, 99)), 3),
+        "statuses": runner.statuses,
+    })
+    if runner.last is not None:
+        res = runner.last[0]
+        out["last_frame"] = {
+            "status": res.status, "floor_visible": res.floor_visible, "detail": res.detail,
+            "clear_ahead_m": res.clear_ahead_m,
+            "hazards": [h.to_dict() for h in res.hazards],
+            "candidates": [{"sector": c.sector, "kind": c.kind, "distance_m": round(c.distance_m, 3),
+                            "bearing_deg": round(c.bearing_deg, 1), "height_m": round(c.height_m, 3), "cells": c.cells}
+                           for c in res.candidates],
+            "floor": None if res.plane is None else {"height_m": round(res.plane.height_m, 3),
+                                                     "pitch_roll_deg": [round(a, 2) for a in res.plane.angles_deg()],
+                                                     "source": res.plane.source},
+        }
+    return out, runner
+
+
+def overlay_bag(bag: str | Path, out_png: str | Path, cfg: ObstaclesConfig | None = None) -> dict:
+    """Run the service on a RealSense bag's frame and draw the result over its colour frame.
+
+    Returns the frame's result summary (status, floor, hazards or, for a single frame, the
+    untracked candidates). Used by ``wayguide demo``.
+    """
+    cfg = cfg or ObstaclesConfig()
+    color, depth, intr = read_bag(Path(bag))
+    runner = Runner(cfg)
+    runner.intrinsics(intr)
+    res = runner.frame(depth, 0, color)
+    write_overlay(color, res, out_png)
+    return {"status": res.status, "floor_visible": res.floor_visible, "detail": res.detail,
+            "hazards": [h.to_dict() for h in res.hazards],
+            "candidates": [(c.sector, c.kind, round(c.distance_m, 3)) for c in res.candidates]}
+
+
+@entry_point
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="wayguide eval obstacles", description="evaluate the obstacles service offline")
+    ap.add_argument("recording", help="MCAP recording, RealSense .bag, or sim:<scenario>[:seed[:duration_s]]")
+    ap.add_argument("--json", help="write the results here (JSON)")
+    ap.add_argument("--overlay-out", help="write a PNG of floor and hazards over the colour frame")
+    ap.add_argument("--camera-height", type=float, help="known camera height (m); else estimated from the depth")
+    ap.add_argument("--config", help="wayguide TOML config file")
+    args = ap.parse_args(argv)
+    setup_logging()
+    cfg = load_section(ObstaclesConfig, "obstacles", config_path(args.config))
+    out, runner = evaluate(args.recording, cfg, args.camera_height)
+    if args.overlay_out:
+        pick = runner.best[1:] if runner.best is not None else runner.last
+        if pick is None or pick[1] is None:
+            raise InputError("obstacles eval --overlay-out: the input has no colour frame")
+        write_overlay(pick[1], pick[0], args.overlay_out)
+        out["overlay"] = str(args.overlay_out)
+    text = json.dumps(out, indent=2, default=_plain)
+    if args.json:
+        p = Path(args.json)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text + "\n")
+        write_effective(p.with_name(p.stem + ".config.json"), {"obstacles": cfg})
+    print(text)
+    return 0
+
+
+def _plain(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if isinstance(o, Header):
+        return o.to_dict()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -1,0 +1,285 @@
+"""The obstacles service: depth + IMU in, nearest hazard per sector and speech requests out.
+
+Subscribes ``camera/front/{depth,info,imu}`` (and ``color`` when ``--overlay-dir`` is given);
+publishes ``obstacles/hazards`` (Obstacles, every depth frame), ``obstacles/labels`` (MaskImage,
+when ``publish_labels``), ``voice/request`` (SpeechRequest) and ``obstacles/health``; liveliness
+token ``obstacles``. Zenoh callbacks only hand data over (Latest for frames, Inbox for IMU); one
+worker thread does the work, so a slow frame never blocks the transport.
+
+Calibration: the per-user height is loaded at start; ``--calibrate`` takes the next frames where
+the user looks down (paper, VIII) and stores the height; while walking, good floor fits refresh it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from schemas import images
+from schemas.messages import CameraInfo, ColorImage, DepthImage, ImuBatch
+from services.obstacles import calibration as cal
+from services.obstacles.attitude import AttitudeEstimator
+from services.obstacles.classify import LABELS, upsample_labels
+from services.obstacles.config import ObstaclesConfig
+from services.obstacles.detector import ObstacleDetector, no_frame_message
+from services.obstacles.floor import Intrinsics
+from services.obstacles.overlay import write_overlay
+from services.obstacles.speech import SpeechPolicy
+from wayguide.bus import ZenohBus, add_bus_arguments, bus_config_from_args
+from wayguide.config import config_path, load_section
+from wayguide.errors import SchemaError
+from wayguide.logs import setup_logging
+from wayguide.node import Heartbeat, Inbox, Latest, StopFlag, entry_point, header
+
+log = logging.getLogger(__name__)
+
+SERVICE = "obstacles"
+#: IMU batches kept between two frames (200 Hz / 30 fps ~ 7 samples per batch; room for stalls).
+IMU_INBOX = 256
+#: Worker wait for a frame before checking the stop flag (s).
+FRAME_WAIT_S = 0.2
+#: Write an overlay PNG every this many frames (with --overlay-dir).
+OVERLAY_EVERY = 30
+#: Persist a refreshed calibration at most this often (s).
+CALIBRATION_SAVE_PERIOD_S = 30.0
+#: --calibrate: give up after this many frames without a good looking-down frame.
+CALIBRATION_MAX_FRAMES = 300
+#: Uncalibrated: adopt the height of this many good depth floor fits in a row (about 3 s) when
+#: they agree within WALKING_CALIBRATION_SPREAD_M (the user never did the looking-down step).
+WALKING_CALIBRATION_FITS = 90
+WALKING_CALIBRATION_SPREAD_M = 0.03
+
+
+class ObstaclesNode:
+    """The service around a bus (ZenohBus or FakeBus): testable without Zenoh."""
+
+    def __init__(self, bus, cfg: ObstaclesConfig, overlay_dir: str | None = None, calibrate: bool = False) -> None:
+        self.bus = bus
+        self.cfg = cfg
+        self.store = cal.HeightStore(cfg.calibration_dir or None)
+        stored = self.store.load(cfg.user)
+        self.height_m = stored.camera_height_m if stored else None
+        if cfg.camera_height_m > 0:
+            self.height_m = cfg.camera_height_m
+        self.calibrated = self.height_m is not None
+        if not self.calibrated:
+            log.warning("no calibration for user %r: assuming camera height %.2f m until calibrated",
+                        cfg.user, cfg.default_camera_height_m())
+        self.calibrating = calibrate
+        self.calib_frames = 0
+        self.attitude = AttitudeEstimator(cfg.attitude_time_constant_s, cfg.imu_stale_s)
+        self.detector: ObstacleDetector | None = None
+        self.speech = SpeechPolicy(cfg)
+        self.depth_box: Latest[DepthImage] = Latest()
+        self.color_box: Latest[ColorImage] = Latest()
+        self.imu_box: Inbox[ImuBatch] = Inbox(IMU_INBOX)
+        self.info: CameraInfo | None = None
+        self.overlay_dir = Path(overlay_dir) if overlay_dir else None
+        self.last_color = None
+        self.seq = 0
+        self.counters = {"frames": 0, "published": 0, "speech": 0, "errors": 0, "no_info": 0, "imu_batches": 0}
+        self._last_save = 0.0
+        self._walk_fits: deque[float] = deque(maxlen=WALKING_CALIBRATION_FITS)
+        self._dirty = False
+        self.heartbeat = Heartbeat(bus, SERVICE, lambda: dict(self.counters))
+
+    # -- bus callbacks (zenoh threads: hand over only) --------------------------------------
+    def on_depth(self, _key, msg: DepthImage) -> None:
+        self.depth_box.put(msg)
+
+    def on_color(self, _key, msg: ColorImage) -> None:
+        self.color_box.put(msg)
+
+    def on_info(self, _key, msg: CameraInfo) -> None:
+        self.info = msg
+
+    def on_imu(self, _key, msg: ImuBatch) -> None:
+        self.imu_box.put(msg)
+
+    def start(self) -> None:
+        self.bus.subscribe("camera/front/depth", self.on_depth)
+        self.bus.subscribe("camera/front/info", self.on_info)
+        self.bus.subscribe("camera/front/imu", self.on_imu)
+        if self.overlay_dir is not None:
+            self.bus.subscribe("camera/front/color", self.on_color)
+        self.bus.declare_alive(SERVICE)
+        self.heartbeat.start()
+
+    # -- work -------------------------------------------------------------------------------
+    def _ensure_detector(self, info: CameraInfo) -> ObstacleDetector:
+        intr = Intrinsics.from_camera_info(info)
+        if self.detector is None or self.detector.intr != intr:
+            self.detector = ObstacleDetector(self.cfg, intr, self.height_m, self.calibrated)
+            self.attitude.rotation = np.asarray(info.imu_to_camera_rotation, float).reshape(3, 3)
+            log.info("obstacles: %dx%d fx %.1f, camera height %.3f m (%s)", intr.width, intr.height, intr.fx,
+                     self.detector.camera_height_m, "calibrated" if self.calibrated else "assumed")
+        return self.detector
+
+    def drain_imu(self) -> None:
+        for batch in self.imu_box.drain():
+            self.attitude.update(batch.stamps_ns, batch.accel_mps2, batch.gyro_radps)
+            self.counters["imu_batches"] += 1
+
+    def step(self, msg: DepthImage) -> None:
+        """Process one depth frame: publish Obstacles (always), labels, speech."""
+        self.drain_imu()
+        self.counters["frames"] += 1
+        hdr = header(self.seq, "camera_front", msg.header.stamp_ns)
+        self.seq += 1
+        if self.info is None:
+            self.counters["no_info"] += 1
+            self.heartbeat.set("degraded", "no camera/front/info yet")
+            h = self.height_m or self.cfg.default_camera_height_m()
+            self.bus.publish("obstacles/hazards", no_frame_message(self.cfg, hdr, "no_depth",
+                                                                   "no camera info: cannot use depth", h))
+            return
+        try:
+            if (msg.width, msg.height) != (self.info.width, self.info.height):
+                raise SchemaError(f"depth {msg.width}x{msg.height} does not match camera info "
+                                  f"{self.info.width}x{self.info.height}")
+            depth = images.depth_m(msg)
+        except SchemaError as exc:
+            self.counters["errors"] += 1
+            log.error("bad depth frame dropped: %s", exc)
+            h = self.height_m or self.cfg.default_camera_height_m()
+            self.bus.publish("obstacles/hazards", no_frame_message(self.cfg, hdr, "no_depth", str(exc), h))
+            return
+        det = self._ensure_detector(self.info)
+        att = self.attitude.at(msg.header.stamp_ns)
+        if self.calibrating:
+            self._calibrate(depth, det, att)
+        res = det.process(depth, msg.header.stamp_ns, att if att.up is not None else None)
+        self.bus.publish("obstacles/hazards", det.message(res, hdr))
+        self.counters["published"] += 1
+        if self.cfg.publish_labels:
+            full = upsample_labels(res.labels, self.cfg.grid_step_px, depth.shape)
+            self.bus.publish("obstacles/labels", images.mask_msg(hdr, full, LABELS))
+        for req in self.speech.requests(res.hazards, time.monotonic(), hdr):
+            self.bus.publish("voice/request", req)
+            self.counters["speech"] += 1
+        state = "ok" if res.status == "ok" else "degraded"
+        self.heartbeat.set(state, res.detail if state != "ok" else "")
+        self._refresh(res, det)
+        self._overlay(res)
+
+    def _calibrate(self, depth, det: ObstacleDetector, att) -> None:
+        self.calib_frames += 1
+        result = cal.calibrate_looking_down(depth, det.intr, att.up if att.valid else None)
+        if result.ok:
+            stored = self.store.store_result(self.cfg.user, result)
+            log.info("calibrated %r: camera height %.3f m (%s)", self.cfg.user, stored.camera_height_m, result.method)
+            self.height_m, self.calibrated, self.calibrating = stored.camera_height_m, True, False
+            det.set_height(stored.camera_height_m, True)
+        elif self.calib_frames % 30 == 1:
+            log.info("calibration: %s", result.reason)
+        if self.calibrating and self.calib_frames >= CALIBRATION_MAX_FRAMES:
+            log.error("calibration failed after %d frames: %s", self.calib_frames, result.reason)
+            self.calibrating = False
+
+    def _refresh(self, res, det: ObstacleDetector) -> None:
+        if not self.calibrated:
+            self._walking_calibration(res, det)
+            return
+        if not (self.cfg.refresh_calibration and self.calibrated and res.fitted_height_m is not None
+                and res.status == "ok" and not res.hazards):
+            return
+        new = cal.refresh(det.camera_height_m, res.fitted_height_m)
+        if new != det.camera_height_m:
+            det.set_height(new, True)
+            self.height_m = new
+            self._dirty = True
+        now = time.monotonic()
+        if self._dirty and now - self._last_save > CALIBRATION_SAVE_PERIOD_S:
+            self._last_save = now
+            self._dirty = False
+            prev = self.store.load(self.cfg.user)
+            self.store.save(cal.UserCalibration(self.cfg.user, round(new, 4), "refresh", time.time(),
+                                                (prev.samples if prev else 0) + 1))
+
+    def _walking_calibration(self, res, det: ObstacleDetector) -> None:
+        """No stored height: adopt a steady height from the depth floor fits (IMU + depth)."""
+        if res.fitted_height_m is None or res.plane is None or res.plane.source != "imu+depth":
+            self._walk_fits.clear()
+            return
+        self._walk_fits.append(res.fitted_height_m)
+        if len(self._walk_fits) < WALKING_CALIBRATION_FITS:
+            return
+        hs = np.array(self._walk_fits)
+        if float(hs.max() - hs.min()) > 2 * WALKING_CALIBRATION_SPREAD_M or float(hs.std()) > WALKING_CALIBRATION_SPREAD_M:
+            self._walk_fits.popleft()
+            return
+        h = round(float(np.median(hs)), 4)
+        result = cal.CalibrationResult(True, h, 1.0, 1.0, "walking_fit")
+        stored = self.store.store_result(self.cfg.user, result)
+        log.info("calibrated %r from %d floor fits while walking: camera height %.3f m", self.cfg.user, len(hs), h)
+        self.height_m, self.calibrated = stored.camera_height_m, True
+        det.set_height(stored.camera_height_m, True)
+
+    def _overlay(self, res) -> None:
+        if self.overlay_dir is None:
+            return
+        c = self.color_box.take(0)
+        if c is not None:
+            try:
+                self.last_color = images.color_array(c)
+            except SchemaError as exc:
+                log.error("bad colour frame for the overlay: %s", exc)
+        if self.last_color is not None and self.counters["frames"] % OVERLAY_EVERY == 1:
+            write_overlay(self.last_color, res, self.overlay_dir / f"obstacles_{self.counters['frames']:06d}.png")
+
+    def run(self, stop: StopFlag) -> None:
+        while not stop.is_set():
+            msg = self.depth_box.take(FRAME_WAIT_S)
+            if msg is None:
+                self.drain_imu()
+                continue
+            try:
+                self.step(msg)
+            except Exception:  # one bad frame must not end the service: logged, counted, next frame
+                self.counters["errors"] += 1
+                log.exception("obstacles: frame %d failed", self.counters["frames"])
+                self.heartbeat.set("error", "a frame failed (see log)")
+
+    def stop(self) -> None:
+        self.heartbeat.stop()
+
+
+@entry_point
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="wayguide obstacles", description=__doc__.split("\n")[0])
+    add_bus_arguments(ap)
+    ap.add_argument("--user", help="whose calibration to use")
+    ap.add_argument("--camera-height", type=float, help="camera height above the floor (m), skips calibration")
+    ap.add_argument("--calibrate", action="store_true", help="calibrate the height (look down at the floor)")
+    ap.add_argument("--labels", dest="publish_labels", action="store_true", default=None,
+                    help="publish obstacles/labels")
+    ap.add_argument("--overlay-dir", help="write overlay PNGs here now and then (needs camera/front/color)")
+    ap.add_argument("--calibration-dir", help="where per-user calibrations live")
+    args = ap.parse_args(argv)
+    setup_logging()
+    overrides = {"user": args.user, "camera_height_m": args.camera_height, "publish_labels": args.publish_labels,
+                 "calibration_dir": args.calibration_dir}
+    cfg = load_section(ObstaclesConfig, "obstacles", config_path(args.config), overrides)
+    bus = ZenohBus(bus_config_from_args(args))
+    stop = StopFlag()
+    stop.install()
+    node = ObstaclesNode(bus, cfg, args.overlay_dir, args.calibrate)
+    worker = threading.Thread(target=node.run, args=(stop,), name="obstacles-worker", daemon=True)
+    try:
+        node.start()
+        worker.start()
+        log.info("obstacles: running (device %s)", bus.device)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        stop.set()
+        worker.join(timeout=2.0)
+        node.stop()
+        bus.close()
+    return 0

@@ -1,0 +1,323 @@
+"""The whole stack on a replayed walk to a crossing, then faults.
+
+The recording is the simulator's walk to a kerb, a wait for a gap in the traffic and the crossing
+(``services.capture.sim.cli.write_recording("crossing", ...)``), with its ground truth on
+``sim/truth`` (events ``at_kerb``, ``crossing_start``, ``far_kerb``; ``distance_walked_m``). The
+feeder (``wayguide replay``: capture's replay path) plays it into the headset; an observer on the
+headset records what voice says (``voice/event``) and what decided it. Each test plays its own
+copy with the time stamps moved to "now", so services see time go forward across tests.
+
+What waits on which service is in each test's ``require_services``; the simulator is needed by
+all but the corrupt-input test.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgpack
+import pytest
+
+from tests.compose.conftest import (BELTPACK_SERVICES, DEVICE, HEADSET_SERVICES, REPO, observed, require_services,
+                                    wait_exit)
+
+pytestmark = pytest.mark.compose
+
+SCENARIO, SEED, WALK_S = "crossing", 7, 40.0
+#: The issue: "the headset says the crossing assistant is offline within 2 s".
+OFFLINE_WITHIN_S = 2.0
+#: After the link is back, the headset must hear the crossing assistant again within this long
+#: (lease 3 s + reconnect retry <= 2 s + the watchdog's next heartbeat, with slack for 2 busy cores).
+RECOVER_WITHIN_S = 15.0
+#: A restarted service (crossroad loads YOLO) must publish again within this long.
+RESUME_WITHIN_S = 60.0
+#: Heartbeats are every 0.5 s; a gap longer than this on a service that was not touched means it hung.
+HEARTBEAT_GAP_S = 2.0
+#: Distance walked: odometry vs ground truth, relative tolerance plus an absolute floor.
+DISTANCE_REL_TOL, DISTANCE_ABS_TOL_M = 0.15, 0.5
+#: The gap opens 1.5 s before the walker starts crossing (scenarios.build_crossing); CROSS must not
+#: come before it (minus a frame's worth of slack).
+GAP_LEAD_S, CROSS_EARLY_SLACK_S = 1.5, 0.2
+OBSERVED_TOPICS = ["voice/event", "crossroad/state", "odometry/pose", "obstacles/hazards", "sim/truth",
+                   "capture/health", "odometry/health", "obstacles/health", "crossroad/health", "voice/health"]
+STAMP_FIELDS = ("stamp_ns", "true_stamp_ns")
+
+
+# -- recordings --------------------------------------------------------------------------------------
+
+
+@dataclass
+class Walk:
+    path: Path
+    counts: Counter
+    span_s: float
+
+
+def _sim_source_hash() -> str:
+    h = hashlib.sha256()
+    for p in sorted((REPO / "services" / "capture" / "sim").glob("*.py")):
+        h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory) -> Walk:
+    """The simulated walk, made once per simulator version (cached under .build/recordings)."""
+    try:
+        from services.capture.sim.cli import write_recording
+    except ImportError as exc:
+        pytest.skip(f"waits on the simulator: services.capture.sim.cli.write_recording ({exc})")
+    from services.capture.recording import read_recording
+
+    cache = REPO / ".build" / "recordings"
+    cache.mkdir(parents=True, exist_ok=True)
+    path = cache / f"{SCENARIO}-s{SEED}-{int(WALK_S)}s-{_sim_source_hash()}.mcap"
+    if not path.exists():
+        out = tmp_path_factory.mktemp("sim")
+        made = write_recording(SCENARIO, SEED, WALK_S, out, side_cameras=True)
+        made = Path(made) if made else None
+        if made is None or made.suffix != ".mcap":
+            found = sorted(out.rglob("*.mcap"))
+            assert found, f"write_recording wrote no .mcap under {out}"
+            made = found[0]
+        shutil.copy(made, path.with_suffix(".tmp"))
+        path.with_suffix(".tmp").rename(path)
+    counts: Counter = Counter()
+    first = last = None
+    for rec in read_recording(path):
+        dev, suffix = rec.key.split("/", 2)[1:]
+        assert dev == DEVICE, f"recording {path.name} is for device {dev!r}, the stack runs {DEVICE!r}"
+        counts[suffix] += 1
+        first = rec.log_time_ns if first is None else first
+        last = rec.log_time_ns
+    assert counts["sim/truth"] > 0, f"{path.name} has no sim/truth"
+    return Walk(path, counts, (last - first) / 1e9)
+
+
+def _shift(value, offset_ns: int):
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if k in STAMP_FIELDS and isinstance(v, int):
+                out[k] = v + offset_ns
+            elif k == "stamps_ns" and isinstance(v, list):
+                out[k] = [x + offset_ns for x in v]
+            else:
+                out[k] = _shift(v, offset_ns)
+        return out
+    if isinstance(value, list):
+        return [_shift(v, offset_ns) for v in value]
+    return value
+
+
+def restamped(src: Path, dst: Path, lead_s: float = 2.0, corrupt_every: int = 0, truncate_at: float = 0.0) -> Path:
+    """A copy of ``src`` whose stamps start ``lead_s`` from now; optionally every Nth frame corrupt,
+    optionally cut at a fraction of its size (a recording truncated by a power loss)."""
+    from services.capture.recording import RecordingWriter, read_recording
+
+    offset = None
+    n = 0
+    with RecordingWriter(dst, {"source": src.name, "restamped": "true"}) as w:
+        for rec in read_recording(src):
+            if offset is None:
+                offset = time.time_ns() + int(lead_s * 1e9) - rec.log_time_ns
+            payload = rec.payload
+            try:
+                payload = msgpack.packb(_shift(msgpack.unpackb(payload, raw=False), offset), use_bin_type=True)
+            except Exception as exc:  # keep a payload we can not parse as it is; it is test input
+                print(f"restamp: {rec.key}: left as is ({exc})")
+            if corrupt_every and "/camera/" in rec.key and rec.key.endswith(("color", "depth")):
+                n += 1
+                if n % corrupt_every == 0:
+                    payload = payload[: len(payload) // 3]  # a torn frame: not valid msgpack
+                elif n % corrupt_every == 1:
+                    payload = b"\x00garbage" * 8
+            w.write(rec.key, payload, rec.log_time_ns + offset)
+    if truncate_at:
+        size = dst.stat().st_size
+        with open(dst, "r+b") as fh:
+            fh.truncate(int(size * truncate_at))
+    dst.chmod(0o644)
+    return dst
+
+
+# -- the stack's services -----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def services(stack):
+    require_services(*BELTPACK_SERVICES, *HEADSET_SERVICES)
+    t0 = time.monotonic()
+    stack.up(*BELTPACK_SERVICES, *HEADSET_SERVICES)
+    stack.wait_healthy([*BELTPACK_SERVICES, *HEADSET_SERVICES])
+    print(f"services healthy in {time.monotonic() - t0:.0f} s")
+    return stack
+
+
+def play(stack, walk: Walk, name: str, **kw):
+    """Observer up, restamped copy fed in; returns (observer, feeder, t_start)."""
+    dst = restamped(walk.path, stack.recordings / name, **kw)
+    obs = stack.start_observer(OBSERVED_TOPICS)
+    t_start = time.time()
+    feeder = stack.replay(dst.name)
+    return obs, feeder, t_start
+
+
+def said(lines: list[dict], pattern: str = "", category: str | None = None) -> list[tuple[float, str]]:
+    """(time, text) of every voice 'started' event whose text contains ``pattern``."""
+    out = []
+    for d in lines:
+        if d.get("key", "").endswith("/voice/event"):
+            m = d["msg"]
+            if m["event"] == "started" and pattern.lower() in m["text"].lower() \
+                    and (category is None or m["category"] == category):
+                out.append((d["t_ns"] / 1e9, m["text"]))
+    return out
+
+
+def truth_events(lines: list[dict]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for d in lines:
+        if d.get("key", "").endswith("/sim/truth"):
+            for e in d["msg"].get("events", []):
+                out.setdefault(e, d["t_ns"] / 1e9)
+    return out
+
+
+def last_msg(lines: list[dict], suffix: str) -> dict | None:
+    found = [d["msg"] for d in lines if d.get("key", "").endswith(suffix)]
+    return found[-1] if found else None
+
+
+def times(lines: list[dict], suffix: str) -> list[float]:
+    return [d["t_ns"] / 1e9 for d in lines if d.get("key", "").endswith(suffix)]
+
+
+def max_gap(ts: list[float], t0: float, t1: float) -> float:
+    inside = [t0] + [t for t in ts if t0 <= t <= t1] + [t1]
+    return max(b - a for a, b in zip(inside, inside[1:]))
+
+
+def finish(stack, obs, feeder, walk: Walk, tail_s: float = 3.0) -> list[dict]:
+    rc = wait_exit(feeder, walk.span_s * 3 + 60)
+    log = feeder.logs().decode(errors="replace")
+    assert rc == 0, f"the feeder failed ({rc}): {log[-1500:]}"
+    time.sleep(tail_s)
+    lines = observed(obs)
+    obs.stop(timeout=3)
+    return lines
+
+
+# -- tests --------------------------------------------------------------------------------------------
+
+
+def test_walk_to_a_crossing(services, walk):
+    """Obstacle warnings, WAIT at the kerb, CROSS once the gap is open, the distance walked."""
+    stack = services
+    obs, feeder, _ = play(stack, walk, "walk.mcap")
+    lines = finish(stack, obs, feeder, walk)
+    events = truth_events(lines)
+    assert "at_kerb" in events and "crossing_start" in events, f"the walk must reach the crossing: {events}"
+
+    # waits on obstacles + voice: the kerb is a drop-off the walker steps down
+    warnings = said(lines, category="obstacle")
+    assert warnings, "voice must warn of at least one hazard (the kerb) on the walk"
+
+    # waits on crossroad + voice
+    waits, crosses = said(lines, "wait"), said(lines, "cross now")
+    assert waits, "the crossing assistant must say WAIT at the kerb while traffic passes"
+    assert crosses, "the crossing assistant must say CROSS once the gap opens"
+    assert waits[0][0] < crosses[0][0], f"WAIT must come before CROSS: {waits[:3]} / {crosses[:3]}"
+    gap_opens = events["crossing_start"] - GAP_LEAD_S
+    assert crosses[0][0] >= gap_opens - CROSS_EARLY_SLACK_S, (
+        f"CROSS said {gap_opens - crosses[0][0]:.1f} s before the gap opened: {crosses[0]}")
+    if "far_kerb" in events:  # no CROSS after the far kerb is reached (nothing to cross any more)
+        assert all(t < events["far_kerb"] for t, _ in crosses), crosses
+
+    # waits on odometry: distance walked vs truth
+    pose, truth = last_msg(lines, "/odometry/pose"), last_msg(lines, "/sim/truth")
+    assert pose is not None, "odometry must publish poses during the walk"
+    true_m = truth["distance_walked_m"]
+    assert abs(pose["distance_m"] - true_m) <= DISTANCE_REL_TOL * true_m + DISTANCE_ABS_TOL_M, (
+        f"odometry walked {pose['distance_m']:.2f} m, truth {true_m:.2f} m")
+
+
+def test_link_cut_mid_walk(services, walk):
+    """Cut headset <-> belt-pack mid-walk: "the crossing assistant stopped" within 2 s, never CROSS
+    while offline, and it comes back by itself when the link returns."""
+    stack = services
+    obs, feeder, t_start = play(stack, walk, "walk-cut.mcap")
+    time.sleep(min(8.0, walk.span_s / 4))
+    t_cut = stack.cut_link()
+    time.sleep(6.0)
+    t_back = stack.restore_link()
+    lines = finish(stack, obs, feeder, walk, tail_s=5.0)
+
+    offline = [(t, s) for t, s in said(lines, "crossing assistant stopped") if t >= t_cut]
+    assert offline, "the headset must say the crossing assistant stopped when the link is cut"
+    assert offline[0][0] - t_cut <= OFFLINE_WITHIN_S, f"said {offline[0][0] - t_cut:.2f} s after the cut"
+
+    back = [(t, s) for t, s in said(lines, "crossing assistant is back") if t >= t_back]
+    assert back, "when the link returns the headset must say the crossing assistant is back"
+    assert back[0][0] - t_back <= RECOVER_WITHIN_S, f"back {back[0][0] - t_back:.1f} s after the link"
+    crosses_offline = [(t, s) for t, s in said(lines, "cross now") if t_cut <= t <= back[0][0]]
+    assert not crosses_offline, f"CROSS said while the crossing assistant was offline: {crosses_offline}"
+    states_after = [t for t in times(lines, "/crossroad/state") if t > t_back]
+    assert states_after, "crossroad/state must reach the headset again after the link returns"
+
+
+def test_kill_and_restart_odometry_and_crossroad(services, walk):
+    """Crash odometry and crossroad mid-walk: the restart policy brings them back and they resume;
+    the other services keep running and beating; the headset side loses nothing."""
+    stack = services
+    others = ["obstacles", "voice", "router-headset", "router-beltpack"]
+    before = {s: stack.restarts(s) for s in [*others, "odometry", "crossroad"]}
+    obs, feeder, t_start = play(stack, walk, "walk-kill.mcap")
+    time.sleep(min(8.0, walk.span_s / 4))
+    t_kill = time.time()
+    stack.crash("odometry")
+    stack.crash("crossroad")
+    lines = finish(stack, obs, feeder, walk, tail_s=5.0)
+    after = {s: stack.restarts(s) for s in before}
+
+    assert after["odometry"] == before["odometry"] + 1 and after["crossroad"] == before["crossroad"] + 1, after
+    assert all(after[s] == before[s] for s in others), f"untouched services restarted: {before} -> {after}"
+    stack.wait_healthy(["odometry", "crossroad", "obstacles", "voice"], RESUME_WITHIN_S)
+    for s in ("obstacles", "voice"):
+        gap = max_gap(times(lines, f"/{s}/health"), t_kill, t_kill + 10.0)
+        assert gap <= HEARTBEAT_GAP_S, f"{s} stopped beating for {gap:.1f} s while the others restarted"
+    assert [t for t in times(lines, "/odometry/pose") if t > t_kill + 1.0], "odometry must resume publishing poses"
+    assert [t for t in times(lines, "/crossroad/state") if t > t_kill + 1.0], "crossroad must resume its state"
+    # The recording side: every ground-truth frame the feeder played reached the headset observer.
+    truth = len(times(lines, "/sim/truth"))
+    assert truth == walk.counts["sim/truth"], f"headset got {truth} of {walk.counts['sim/truth']} frames"
+
+
+def test_corrupt_frames_and_truncated_recording(services, walk):
+    """Corrupt and torn frames, then a recording cut at 60 %: no service crashes or restarts, the
+    bad frames are counted as decode errors, and the stack is healthy afterwards."""
+    stack = services
+    watched = [*BELTPACK_SERVICES, *HEADSET_SERVICES]
+    before = {s: stack.restarts(s) for s in watched}
+    obs, feeder, _ = play(stack, walk, "walk-corrupt.mcap", corrupt_every=5)
+    lines = finish(stack, obs, feeder, walk)
+    obs2, feeder2, _ = play(stack, walk, "walk-truncated.mcap", truncate_at=0.6)
+    lines2 = finish(stack, obs2, feeder2, walk)
+    assert "replayed" in feeder2.logs().decode(errors="replace"), "the truncated recording must be read up to the damage"
+
+    after = {s: stack.restarts(s) for s in watched}
+    assert after == before, f"a service restarted on bad input: {before} -> {after}"
+    for s in watched:
+        c = stack.container(s)
+        c.reload()
+        assert c.status == "running", f"{s} is {c.status}"
+    stack.wait_healthy(watched, 30)
+    errors = {s: (last_msg(lines, f"/{s}/health") or {}).get("counters", {}).get("bus_decode_errors", 0)
+              for s in BELTPACK_SERVICES}
+    assert any(v > 0 for v in errors.values()), f"the corrupt frames must reach the services and be rejected: {errors}"
+    assert times(lines2, "/obstacles/hazards"), "obstacles must keep working on the truncated recording"

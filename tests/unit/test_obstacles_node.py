@@ -1,0 +1,132 @@
+"""The node on a FakeBus: messages in, Obstacles / SpeechRequest / labels out; degraded inputs."""
+
+import numpy as np
+import pytest
+
+from schemas import images
+from schemas.messages import CameraInfo, ImuBatch
+from services.obstacles.config import ObstaclesConfig
+from services.obstacles.node import ObstaclesNode
+from services.obstacles.synth import D455_640, Scene, accel_at_rest, camera_pose, render_depth
+from wayguide.bus import FakeBus, FakeNetwork
+from wayguide.node import header
+
+FRAME_NS = 33_333_333
+
+
+def info_msg():
+    g = D455_640
+    return CameraInfo(header(0, "camera_front", 0), "front", g.width, g.height, g.fx, g.fy, g.cx, g.cy,
+                      depth_units_m=0.001)
+
+
+@pytest.fixture
+def rig(tmp_path):
+    net = FakeNetwork()
+    service_bus, feeder = FakeBus("wg0", net), FakeBus("wg0", net)
+    got = {"obstacles/hazards": [], "voice/request": [], "obstacles/labels": []}
+    for suffix in got:
+        feeder.subscribe(suffix, lambda k, m, s=suffix: got[s].append(m))
+    cfg = ObstaclesConfig(calibration_dir=str(tmp_path), camera_height_m=1.6, publish_labels=True)
+    node = ObstaclesNode(service_bus, cfg)
+    node.start()
+    yield node, feeder, got
+    node.stop()
+
+
+def feed(node, feeder, depth_m, T, k, imu=True, info=True):
+    stamp = 1_000_000_000 + k * FRAME_NS
+    if info:
+        feeder.publish("camera/front/info", info_msg())
+    if imu:
+        a = accel_at_rest(T).tolist()
+        feeder.publish("camera/front/imu", ImuBatch(header(k, "imu", stamp), [stamp - 5_000_000, stamp],
+                                                    [a, a], [[0.0, 0, 0], [0.0, 0, 0]]))
+    raw = np.round(depth_m * 1000).astype(np.uint16)
+    feeder.publish("camera/front/depth", images.depth_msg(header(k, "camera_front", stamp), raw, 0.001))
+    node.step(node.depth_box.take(0))
+
+
+def test_box_ahead_gives_obstacles_and_urgent_speech(rig):
+    node, feeder, got = rig
+    T = camera_pose(0, 0, 1.6, 0, 40, 2)
+    depth = render_depth(Scene(boxes=[(-0.25, 0.25, 1.2, 1.5, 0, 0.4)]), T)
+    for k in range(4):
+        feed(node, feeder, depth, T, k)
+    last = got["obstacles/hazards"][-1]
+    assert last.status == "ok" and last.floor_visible
+    hz = [h for h in last.hazards if h.sector == "ahead"]
+    assert hz and hz[0].kind == "obstacle" and hz[0].distance_m == pytest.approx(1.2, abs=0.06)
+    assert got["obstacles/hazards"][0].hazards == []  # one frame does not raise a warning
+    speech = got["voice/request"]
+    assert len(speech) == 1  # said once, not every frame
+    assert speech[0].priority == "urgent" and speech[0].key == "obstacles:ahead:obstacle"
+    assert speech[0].text.startswith("Stop. Obstacle ahead")
+    assert images.mask_array(got["obstacles/labels"][-1]).shape == (480, 640)
+
+
+def test_missing_imu_and_info_are_reported_never_clear(rig):
+    node, feeder, got = rig
+    T = camera_pose(0, 0, 1.6, 0, 35, 0)
+    depth = render_depth(Scene(), T)
+    feed(node, feeder, depth, T, 0, imu=False, info=False)
+    first = got["obstacles/hazards"][-1]
+    assert first.status == "no_depth" and not first.floor_visible and first.clear_ahead_m is None
+    feed(node, feeder, depth, T, 1, imu=False)
+    assert got["obstacles/hazards"][-1].status == "no_imu"
+    feed(node, feeder, depth, T, 2)
+    assert got["obstacles/hazards"][-1].status == "ok"
+    # The IMU stops: after imu_stale_s the frames say so and still use the depth.
+    for k in range(3, 3 + 12):
+        feed(node, feeder, depth, T, k, imu=False)
+    last = got["obstacles/hazards"][-1]
+    assert last.status == "imu_stale" and last.floor_visible and "IMU stale" in last.detail
+
+
+def test_bad_depth_frame_is_dropped_and_the_node_goes_on(rig):
+    node, feeder, got = rig
+    feeder.publish("camera/front/info", info_msg())
+    small = images.depth_msg(header(0, "camera_front", 1), np.zeros((10, 10), np.uint16), 0.001)
+    feeder.publish("camera/front/depth", small)
+    node.step(node.depth_box.take(0))
+    assert got["obstacles/hazards"][-1].status == "no_depth"
+    assert node.counters["errors"] == 1
+    feeder.put_raw("wayguide/wg0/camera/front/depth", b"\x00garbage")  # malformed: the bus drops it
+    assert node.depth_box.take(0) is None
+    T = camera_pose(0, 0, 1.6, 0, 35, 0)
+    feed(node, feeder, render_depth(Scene(), T), T, 1)
+    assert got["obstacles/hazards"][-1].status == "ok"
+
+
+def test_calibrate_stores_the_height(tmp_path):
+    net = FakeNetwork()
+    bus, feeder = FakeBus("wg0", net), FakeBus("wg0", net)
+    cfg = ObstaclesConfig(calibration_dir=str(tmp_path), user="dana")
+    node = ObstaclesNode(bus, cfg, calibrate=True)
+    node.start()
+    assert not node.calibrated
+    T = camera_pose(0, 0, 1.58, 0, 85, 1)
+    feed(node, feeder, render_depth(Scene(), T), T, 0)
+    assert node.calibrated and node.height_m == pytest.approx(1.58, abs=0.01)
+    assert (tmp_path / "dana.json").is_file()
+    node.stop()
+
+
+def test_uncalibrated_user_gets_a_height_from_walking_fits(tmp_path):
+    from services.obstacles.node import WALKING_CALIBRATION_FITS
+
+    net = FakeNetwork()
+    bus, feeder = FakeBus("wg0", net), FakeBus("wg0", net)
+    got = []
+    feeder.subscribe("obstacles/hazards", lambda k, m: got.append(m))
+    node = ObstaclesNode(bus, ObstaclesConfig(calibration_dir=str(tmp_path), user="erin", user_height_m=1.9))
+    node.start()
+    T = camera_pose(0, 0, 1.55, 0, 35, 2)
+    depth = render_depth(Scene(), T)
+    feed(node, feeder, depth, T, 0)
+    assert got[-1].status == "uncalibrated"
+    for k in range(1, WALKING_CALIBRATION_FITS + 2):
+        feed(node, feeder, depth, T, k, info=False)
+    assert node.calibrated and node.height_m == pytest.approx(1.55, abs=0.01)
+    assert got[-1].status == "ok" and (tmp_path / "erin.json").is_file()
+    node.stop()

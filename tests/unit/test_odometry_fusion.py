@@ -1,0 +1,57 @@
+"""The automatic choice: which method, when nothing can be trusted, standing still."""
+
+import math
+
+import numpy as np
+
+from services.odometry import pose as se3
+from services.odometry.config import OdometryConfig
+from services.odometry.fusion import DistanceMeter, Odometer
+from services.odometry.synth import default_intrinsics
+
+FRAME_NS = 33_333_333
+G = 9.81
+
+
+def _imu(k, gyro=(0.0, 0.0, 0.0), accel=(0.0, -G, 0.0), n=6):
+    t0 = k * FRAME_NS
+    return [(t0 - FRAME_NS + (i + 1) * FRAME_NS // n, accel, gyro) for i in range(n)]
+
+
+def test_blank_wall_uses_xshape_and_gyro():
+    intr = default_intrinsics(320, 240)
+    odo = Odometer(intr, OdometryConfig(), "auto")
+    gray = np.full((240, 320, 3), 140, np.uint8)  # a blank painted wall: nothing to track
+    est = None
+    for k in range(10):
+        depth = np.full((240, 320), 2.0 - 0.04 * k, np.float32)  # approaching at 1.2 m/s
+        est = odo.process(gray, depth, k * FRAME_NS, _imu(k))
+    assert est.method == "xshape" and est.valid
+    assert abs(est.T_w_c[2, 3] - 0.36) < 0.01
+
+
+def test_darkness_and_no_depth_is_invalid_and_still():
+    intr = default_intrinsics(320, 240)
+    odo = Odometer(intr, OdometryConfig(), "auto")
+    dark = np.zeros((240, 320, 3), np.uint8)
+    nodepth = np.zeros((240, 320), np.float32)
+    yaw_rate = 0.3
+    for k in range(10):
+        est = odo.process(dark, nodepth, k * FRAME_NS, _imu(k, gyro=(0.0, yaw_rate, 0.0)))
+    assert not est.valid and est.method == "none" and "dark" in est.reason
+    assert np.linalg.norm(est.T_w_c[:3, 3]) == 0.0
+    # the heading still follows the gyro: 9 frame intervals at 0.3 rad/s
+    assert abs(est.heading_deg - math.degrees(yaw_rate * 9 * FRAME_NS * 1e-9)) < 1.0
+
+
+def test_distance_does_not_integrate_jitter_while_standing():
+    rng = np.random.default_rng(0)
+    meter = DistanceMeter(0.25)
+    for _ in range(300):  # 10 s of 1 cm jitter around one spot
+        meter.update(rng.normal(0, 0.01, 3))
+    assert meter.update(np.zeros(3)) < 0.05
+    meter2 = DistanceMeter(0.25)
+    d = 0.0
+    for k in range(101):  # straight 10 m
+        d = meter2.update(np.array([0.0, 0.0, 0.1 * k]))
+    assert abs(d - 10.0) < 1e-9

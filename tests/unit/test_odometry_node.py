@@ -1,0 +1,110 @@
+"""The odometry node on the FakeBus: pairs frames, publishes poses, survives bad input."""
+
+import math
+
+import numpy as np
+import pytest
+
+from schemas.images import color_msg, depth_msg, mask_array
+from schemas.messages import CameraInfo, Header, ImuBatch, Odometry
+from services.odometry import pose as se3
+from services.odometry.config import OdometryConfig
+from services.odometry.node import OdometryNode
+from services.odometry.synth import Scene, default_intrinsics, room
+from wayguide.bus import FakeBus, FakeNetwork
+
+FRAME_NS = 33_333_333
+T0_NS = 1_000_000_000
+DEPTH_UNITS_M = 0.001
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def frames():
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=7), intr)
+    out = []
+    for k in range(4):
+        T = se3.make(np.eye(3), [0.0, 0.0, 0.04 * k])  # 1.2 m/s straight ahead
+        out.append(scene.render(T))
+    return intr, out
+
+
+def _publish_frame(bus, intr, k, color, depth_m, imu=True):
+    stamp = T0_NS + k * FRAME_NS
+    if imu:
+        stamps = [stamp - FRAME_NS + i * FRAME_NS // 6 for i in range(1, 7)]
+        bus.publish("camera/front/imu", ImuBatch(Header(k, stamp, "camera_front"), stamps,
+                                                 [[0.0, -G, 0.0]] * 6, [[0.0, 0.0, 0.0]] * 6))
+    depth = np.round(depth_m / DEPTH_UNITS_M).astype(np.uint16)
+    bus.publish("camera/front/depth", depth_msg(Header(k, stamp, "camera_front"), depth, DEPTH_UNITS_M))
+    bus.publish("camera/front/color", color_msg(Header(k, stamp, "camera_front"), color))
+
+
+def _info(intr):
+    return CameraInfo(Header(0, T0_NS, "camera_front"), "front", intr.width, intr.height, intr.fx, intr.fy,
+                      intr.cx, intr.cy, depth_units_m=DEPTH_UNITS_M)
+
+
+def test_node_publishes_poses_and_mask(frames):
+    intr, imgs = frames
+    net = FakeNetwork()
+    cam, other = FakeBus("wg0", net), FakeBus("wg0", net)
+    poses, masks, alive = [], [], []
+    other.subscribe("odometry/pose", lambda k, m: poses.append(m))
+    other.subscribe("odometry/dynamic_mask", lambda k, m: masks.append(m))
+    other.watch_alive(lambda s, a: alive.append((s, a)))
+    node = OdometryNode(FakeBus("wg0", net), OdometryConfig(mask_every_n=2)).start(threaded=False)
+    cam.publish("camera/front/info", _info(intr))
+    for k, (c, d) in enumerate(imgs):
+        _publish_frame(cam, intr, k, c, d)
+        assert node.run_once() is not None
+    assert ("odometry", True) in alive
+    assert len(poses) == 4 and all(isinstance(p, Odometry) for p in poses)
+    last = poses[-1]
+    assert last.valid and last.method == "flow"
+    assert abs(last.distance_m - 0.12) < 0.02  # three steps of 4 cm (one chord under the anchor length)
+    assert abs(np.linalg.norm(last.position_m) - 0.12) < 0.01
+    assert abs(last.heading_deg) < 1.0
+    assert masks and mask_array(masks[0]).shape == (intr.height, intr.width)
+    node.close()
+
+
+def test_node_survives_bad_frames_and_missing_info(frames):
+    intr, imgs = frames
+    net = FakeNetwork()
+    cam = FakeBus("wg0", net)
+    node = OdometryNode(FakeBus("wg0", net), OdometryConfig()).start(threaded=False)
+    c, d = imgs[0]
+    _publish_frame(cam, intr, 0, c, d)
+    assert node.run_once() is None  # no camera info yet: counted, not processed
+    assert node.counters["frames_without_info"] == 1
+    cam.publish("camera/front/info", _info(intr))
+    small = c[: intr.height // 2]
+    _publish_frame(cam, intr, 1, small, d[: intr.height // 2])
+    assert node.run_once() is None
+    assert node.counters["bad_frames"] == 1
+    _publish_frame(cam, intr, 2, c, d, imu=False)  # no IMU: still works, counted
+    assert node.run_once() is not None
+    assert node.counters["frames_without_imu"] == 1
+    node.close()
+
+
+def test_node_reports_darkness_as_invalid_without_motion(frames):
+    intr, _ = frames
+    net = FakeNetwork()
+    cam, other = FakeBus("wg0", net), FakeBus("wg0", net)
+    poses = []
+    other.subscribe("odometry/pose", lambda k, m: poses.append(m))
+    node = OdometryNode(FakeBus("wg0", net), OdometryConfig()).start(threaded=False)
+    cam.publish("camera/front/info", _info(intr))
+    rng = np.random.default_rng(0)
+    for k in range(5):
+        dark = rng.integers(0, 4, (intr.height, intr.width, 3), dtype=np.uint8)  # sensor noise in the dark
+        depth = np.zeros((intr.height, intr.width), np.float32)
+        _publish_frame(cam, intr, k, dark, depth)
+        node.run_once()
+    assert all(not p.valid for p in poses[1:])
+    assert "dark" in poses[-1].reason
+    assert np.linalg.norm(poses[-1].position_m) == 0.0 and poses[-1].distance_m == 0.0
+    node.close()
