@@ -121,6 +121,10 @@ services:
     network_mode: "service:headset"
     depends_on: [router-headset]
     command: ["voice"]
+    environment:
+      <<: *bus-env
+      # auto: the sound device if there is one, else WAV files; null: say nothing (tests, benches).
+      WAYGUIDE_VOICE_OUTPUT: ${WG_VOICE_OUTPUT:-auto}
     # Sound: docker/compose.hardware.yaml adds /dev/snd (ALSA) and the audio group; for
     # PulseAudio/PipeWire mount the user's socket instead (docs/deployment.md).
     healthcheck:
@@ -169,6 +173,10 @@ services:
     network_mode: "service:beltpack"
     depends_on: [router-beltpack]
     command: ["obstacles"]
+    environment:
+      <<: *bus-env
+      # The user's camera height above the floor in metres (0: use the calibrated or assumed one).
+      WAYGUIDE_OBSTACLES_CAMERA_HEIGHT_M: ${WG_CAMERA_HEIGHT_M:-0}
     healthcheck:
       <<: *health
       test: ["CMD", "python", "-m", "wayguide.deploy", "health", "obstacles", "--timeout-s", "3"]

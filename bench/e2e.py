@@ -43,8 +43,9 @@ FPS = 30.0
 #: Camera 1.4 m above the floor (chest mount), pitched 25 degrees down: sees the floor from ~1 m.
 CAMERA_HEIGHT_M, PITCH_DEG = 1.4, 25.0
 HAZARD_AHEAD_M = 1.5
-#: Clear floor before each hazard (lets obstacles forget the last one), and the longest a trial waits.
-CLEAR_S, TRIAL_TIMEOUT_S = 1.5, 2.0
+#: Clear floor before each hazard (obstacles forgets the last one, voice finished saying it), and
+#: the longest a trial waits.
+CLEAR_S, TRIAL_TIMEOUT_S = 3.0, 2.0
 #: Voice's same-key cooldown is 5 s: two hazard kinds alternate, so each key comes back after
 #: 2 * (CLEAR_S + time to the warning + HOLD_S) > 5 s.
 HOLD_S = 1.2
@@ -257,7 +258,7 @@ def run_compose(trials: int, keep: bool) -> list[dict]:
     project = f"wge2e{os.getpid()}"
     env = {**{k: v for k, v in os.environ.items() if not k.startswith(("WG_", "COMPOSE_"))},
            "COMPOSE_PROJECT_NAME": project, "WG_IMAGE": image, "WG_CERTS": str(certs), "WG_DEVICE": DEVICE,
-           "WG_RECORDINGS": str(tmp)}
+           "WG_RECORDINGS": str(tmp), "WG_CAMERA_HEIGHT_M": str(CAMERA_HEIGHT_M), "WG_VOICE_OUTPUT": "null"}
     cc = [*compose_cmd(), "-f", str(REPO / "compose.yaml")]
     services = ["headset", "beltpack", "router-headset", "router-beltpack", "obstacles", "voice"]
     try:

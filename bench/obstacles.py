@@ -68,6 +68,9 @@ MIN_SIDE_PX = 10
 #: A detection matches the truth when its distance is within max(MATCH_ABS_M, MATCH_REL * d).
 MATCH_ABS_M = 0.35
 MATCH_REL = 0.15
+#: Frames kept for the re-timing (best of REPEATS runs each).
+TIMING_FRAMES = 150
+REPEATS = 5
 
 
 def cos_incidence(world: World, renderer: Renderer, T: np.ndarray, depth: np.ndarray, labels: np.ndarray) -> np.ndarray:
@@ -231,6 +234,7 @@ def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbo
     times: list[float] = []
     per: dict[str, dict] = {}
     all_reports = {"tp": 0, "fp": 0}
+    timing_set: list = []
     for kind in TYPES + ("clear",):
         n_target = clear_frames if kind == "clear" else per_type
         rec = {"scenes": 0, "in_view": 0, "hit": 0, "hit_3m": 0, "n_3m": 0, "kind_ok": 0, "single_hit": 0,
@@ -271,6 +275,8 @@ def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbo
                 t0 = time.perf_counter()
                 res = det.process(dm, k * 33_000_000, att)
                 times.append((time.perf_counter() - t0) * 1e3)
+                if k == 0 and len(timing_set) < TIMING_FRAMES and rng.random() < 0.2:
+                    timing_set.append((dm, att, det.camera_height_m))
                 if truth is not None:
                     t_last = truth_for_frame(world, truth, T, depth, labels, cfg)
             rec["scenes"] += 1
@@ -325,7 +331,26 @@ def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbo
         per[kind] = rec
         if verbose:
             print(kind, {k: v for k, v in rec.items() if k not in ("errors", "err_at_2m", "misses")}, file=sys.stderr)
-    return summarize(per, times, all_reports)
+    out = summarize(per, times, all_reports)
+    out.update(retime(timing_set, cfg, intr))
+    return out
+
+
+def retime(frames: list, cfg: ObstaclesConfig, intr: Intrinsics) -> dict:
+    """Time the detector again on a fixed frame set, REPEATS times, keeping each frame's best:
+    the machine is shared, so the best of several runs is the estimate of one idle core."""
+    best = np.full(len(frames), np.inf)
+    for _ in range(REPEATS):
+        for i, (dm, att, h) in enumerate(frames):
+            det = ObstacleDetector(cfg, intr, h, calibrated=True)
+            t0 = time.perf_counter()
+            det.process(dm, 0, att)
+            best[i] = min(best[i], (time.perf_counter() - t0) * 1e3)
+    if not len(frames):
+        return {}
+    return {"ms_per_frame_best_of_repeats_median": round(float(np.median(best)), 2),
+            "ms_per_frame_best_of_repeats_p99": round(float(np.percentile(best, 99)), 2),
+            "frames_retimed": len(frames), "retime_repeats": REPEATS}
 
 
 def _pct(a, b):
@@ -384,7 +409,9 @@ def print_table(res: dict) -> None:
     print(f"precision over all reports: {res['precision_overall_pct']}%; distance error at 2 m: "
           f"{res['distance_error_m_at_2m']} m")
     print(f"detector ms/frame (640x480, one thread, shared noisy CPU): median {res['ms_per_frame_median']}, "
-          f"p99 {res['ms_per_frame_p99']} over {res['frames_timed']} frames")
+          f"p99 {res['ms_per_frame_p99']} over {res['frames_timed']} frames; best of {res.get('retime_repeats')} "
+          f"re-runs: median {res.get('ms_per_frame_best_of_repeats_median')}, "
+          f"p99 {res.get('ms_per_frame_best_of_repeats_p99')} ({res.get('frames_retimed')} frames)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,7 +28,6 @@ import logging
 import os
 import shutil
 import subprocess
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,15 +83,9 @@ def _new_key(path: Path, cwd: Path) -> None:
 
 def make_ca(out: Path, device: str) -> None:
     _new_key(out / "ca.key", out)
-    ext = out / ".ca.ext"
-    ext.write_text(
-        "[v3]\nbasicConstraints=critical,CA:TRUE,pathlen:0\nkeyUsage=critical,keyCertSign,cRLSign\n"
-        "subjectKeyIdentifier=hash\n"
-    )
     _openssl("req", "-new", "-x509", "-key", "ca.key", "-out", "ca.pem", "-days", str(CA_DAYS), "-sha256",
              "-subj", f"/O=wayguide/CN={device}-ca", "-extensions", "v3", "-config", str(_req_config(out)),
              cwd=out)
-    ext.unlink()
 
 
 def _req_config(out: Path) -> Path:
@@ -170,8 +163,8 @@ def make_device_certs(device: str, out: Path, sans: list[str] | None = None, cli
         cfg = out / f"router-{role}.json5"
         cfg.write_text(render_router_config(template, device, role, certs_dir))
         made.append(cfg)
-    # The keys are readable by the owner only; the container user reads them through a group
-    # or a copy (docs/deployment.md).
+    # The keys are readable by their owner only: chown the directory to the containers' user
+    # (uid 1000) or copy it (docs/deployment.md).
     return made
 
 
@@ -193,8 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging()
     out = Path(args.out)
     certs_dir = str(out.resolve()) if args.certs_dir == "." else args.certs_dir
-    with tempfile.TemporaryDirectory():
-        made = make_device_certs(args.device, out, args.san, args.client, args.days, args.force, certs_dir)
+    made = make_device_certs(args.device, out, args.san, args.client, args.days, args.force, certs_dir)
     for path in made:
         print(path)
     return 0

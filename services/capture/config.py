@@ -16,6 +16,8 @@ class CaptureConfig:
     file: str = ""
     #: Pace files at their recorded rate; False: as fast as the consumers take them.
     realtime: bool = True
+    #: Playback speed of files when real time (1 = as recorded, 2 = twice as fast, 0 = as fast as possible).
+    speed: float = 1.0
     loop: bool = False
     #: Stay up (heartbeat, state, control) after the end of a file instead of exiting.
     hold: bool = False
@@ -56,6 +58,8 @@ class CaptureConfig:
         for s in self.sim_sides:
             if s not in ("left", "right"):
                 raise ConfigError(f"config [capture].sim_sides: expected 'left'/'right', got {s!r}")
+        if self.speed < 0:
+            raise ConfigError(f"capture --speed: expected >= 0 (0 = as fast as possible), got {self.speed}")
         if self.info_period_s <= 0 or self.state_period_s <= 0:
             raise ConfigError("config [capture].info_period_s/state_period_s: expected > 0")
         if self.width <= 0 or self.height <= 0 or self.fps <= 0:

@@ -32,13 +32,19 @@ log = logging.getLogger(__name__)
 SERVICE = "capture"
 CAMERAS = ("front", "left", "right")
 SIDES = ("left", "right")
-FRAME_IDS = {c: f"camera_{c}_optical" for c in CAMERAS}
+#: The same frame ids as the simulator's recordings (services.capture.sim.cli).
+FRAME_IDS = {"front": "front_color_optical", "left": "left_optical", "right": "right_optical"}
 #: Control messages waiting for the capture loop (a burst larger than this is a bug upstream).
 CONTROL_INBOX = 64
 #: Log the first error of a kind, then one in this many (a broken camera must not flood the log).
 ERROR_LOG_EVERY = 100
 #: Identity: ImuBatch samples are published already rotated into the camera optical frame.
 IDENTITY_3X3 = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+#: A source failing this many reads in a row is closed and reopened (a stuck device).
+REOPEN_AFTER_FAILURES = 30
+#: Wait after the n-th consecutive failure: n times this, at most MAX_FAILURE_WAIT_S (no busy loop).
+FAILURE_BACKOFF_S = 0.01
+MAX_FAILURE_WAIT_S = 0.5
 #: Idle loop period while a side camera or a finished source waits.
 IDLE_S = 0.05
 
@@ -61,6 +67,17 @@ def camera_info_msg(seq: int, stamp_ns: int, camera: str, k: Intrinsics, depth_u
     return CameraInfo(header(seq, FRAME_IDS[camera], stamp_ns), camera, k.width, k.height, k.fx_px, k.fy_px,
                       k.cx_px, k.cy_px, model, list(k.coeffs) if any(k.coeffs) else [], depth_units_m,
                       list(IDENTITY_3X3))
+
+
+def _plain(v):
+    """Truth maps -> msgpack-friendly values (tuples -> lists, numpy scalars/arrays -> Python)."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if hasattr(v, "tolist"):
+        return v.tolist()
+    return v
 
 
 class CaptureService:
@@ -198,7 +215,7 @@ class CaptureService:
             self._state_due = now + self.cfg.state_period_s
             msgs = []
             for name, cam in self.cameras.items():
-                if name != "front" and name not in self.side_available and not cam.enabled:
+                if name != "front" and name not in self.side_available and not cam.enabled and not cam.last_error:
                     continue
                 msgs.append(CameraState(header(self._state_seq, FRAME_IDS[name]), name, cam.enabled,
                                         cam.source or self.side_available.get(name, ""), cam.sent, cam.dropped,
@@ -281,14 +298,15 @@ class CaptureService:
             self.counters["imu_samples"] += len(stamps)
 
     def _publish_truth(self, frame: Frame) -> None:
-        t = dict(frame.truth)
+        t = _plain(frame.truth)
         try:
-            msg = SimTruth(header(frame.seq, "world", frame.stamp_ns), str(t.pop("scenario", self.cfg.scenario)),
-                           list(t.pop("position_m")), list(t.pop("orientation_xyzw")),
-                           float(t.pop("distance_walked_m", 0.0)), list(t.pop("hazards", [])),
-                           list(t.pop("vehicles", [])), list(t.pop("events", [])))
-        except (KeyError, TypeError, SchemaError) as exc:
-            self.report_error("front", "truth", f"sim truth not publishable: {exc}", dropped=False)
+            stamp = int(t.get("true_stamp_ns", frame.stamp_ns))
+            msg = SimTruth(header(frame.seq, "world", stamp), str(t.get("scenario", self.cfg.scenario)),
+                           t["position_m"], t["orientation_xyzw"], float(t.get("distance_walked_m", 0.0)),
+                           t.get("hazards", []), t.get("vehicles", []), t.get("events", []))
+        except (KeyError, TypeError, ValueError, SchemaError) as exc:
+            self.report_error("front", "truth", f"sim truth not publishable: {type(exc).__name__}: {exc}",
+                              dropped=False)
             return
         self.bus.publish("sim/truth", msg)
 
@@ -332,19 +350,26 @@ class CaptureService:
     def run_source(self, source: Reopener) -> str:
         """Publish until the stream ends, max_frames or stop; returns why it ended."""
         sent = 0
+        failures = 0
         while not self.stop.is_set():
             self.apply_controls()
             try:
                 frame = source.read()
-            except FrameError as exc:
-                self.count("frames_corrupt")
+                failures = 0
+            except Exception as exc:  # a bad read is one dropped frame, never a crash
+                failures += 1
                 self.count("frames_dropped")
-                self.report_error("front", "read", str(exc))
-                continue
-            except Exception as exc:  # an unexpected device exception is one dropped frame, not a crash
-                self.count("frames_dropped")
-                self.report_error("front", "exception", f"{type(exc).__name__}: {exc}")
-                log.debug("device read exception", exc_info=True)
+                if isinstance(exc, FrameError):
+                    self.count("frames_corrupt")
+                    self.report_error("front", "read", str(exc))
+                else:
+                    self.report_error("front", "exception", f"{type(exc).__name__}: {exc}")
+                    log.debug("device read exception", exc_info=True)
+                if failures >= REOPEN_AFTER_FAILURES:
+                    log.error("front camera: %d bad reads in a row; reopening %s", failures, source.name)
+                    source.close()
+                    failures = 0
+                self.stop.wait(min(FAILURE_BACKOFF_S * failures, MAX_FAILURE_WAIT_S))
                 continue
             if frame is None:
                 return "end" if not self.stop.is_set() else "stopped"
@@ -448,13 +473,17 @@ class SideWebcam:
             stop.set()
 
         threading.Thread(target=watch, daemon=True).start()
+        failures = 0
         try:
             while not stop.is_set() and not svc.stop.is_set():
                 try:
                     frame = reopener.read()
+                    failures = 0
                 except FrameError as exc:
+                    failures += 1
                     svc.count("frames_corrupt")
                     svc.report_error(self.camera, "read", str(exc))
+                    stop.wait(min(FAILURE_BACKOFF_S * failures, MAX_FAILURE_WAIT_S))
                     continue
                 if frame is None:
                     if not stop.is_set():
@@ -482,7 +511,7 @@ def build_source(cfg: CaptureConfig, stop: threading.Event) -> tuple[Source, str
     if cfg.source == "bag":
         from services.capture.sources.bag import BagSource
 
-        return BagSource(cfg.file, cfg.realtime, cfg.loop, stop), f"bag:{Path(cfg.file).name}"
+        return BagSource(cfg.file, cfg.realtime, cfg.loop, stop, cfg.speed), f"bag:{Path(cfg.file).name}"
     if cfg.source == "webcam":
         from services.capture.sources.webcam import WebcamSource
 
@@ -492,7 +521,7 @@ def build_source(cfg: CaptureConfig, stop: threading.Event) -> tuple[Source, str
         from services.capture.sources.sim import SimSource
 
         return SimSource(cfg.scenario, cfg.seed, cfg.duration_s, cfg.realtime, cfg.loop, stop,
-                         tuple(cfg.sim_sides)), f"sim:{cfg.scenario}:{cfg.seed}"
+                         tuple(cfg.sim_sides), cfg.speed), f"sim:{cfg.scenario}:{cfg.seed}"
     raise DeviceError(f"capture: no frame source {cfg.source!r}")
 
 
@@ -509,6 +538,8 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--file", help="bag/db3 (bag), MCAP (replay), webcam index or video (webcam)")
         p.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=None,
                        help="pace files at their recorded rate (default) or as fast as consumers take them")
+        p.add_argument("--speed", type=float,
+                       help="playback speed of files (1 = recorded rate, 0 = as fast as possible)")
         p.add_argument("--loop", action=argparse.BooleanOptionalAction, default=None, help="repeat the file")
         p.add_argument("--hold", action=argparse.BooleanOptionalAction, default=None,
                        help="stay up after the end of the file (heartbeat, state, control)")
@@ -525,7 +556,7 @@ def main(argv: list[str] | None = None) -> int:
         add_bus_arguments(p)
         args = p.parse_args(argv)
         setup_logging()
-        names = ("source", "file", "realtime", "loop", "hold", "left", "right", "serial", "imu", "scenario",
+        names = ("source", "file", "realtime", "speed", "loop", "hold", "left", "right", "serial", "imu", "scenario",
                  "seed", "duration_s", "max_frames", "start_delay_s")
         cfg = load_section(CaptureConfig, "capture", config_path(args.config), {n: getattr(args, n) for n in names})
         bus_cfg = bus_config_from_args(args)
@@ -564,7 +595,7 @@ def main(argv: list[str] | None = None) -> int:
             if replay_source is not None:
                 replay_source.open()
                 try:
-                    why = service.run_replay(replay_source, 1.0 if cfg.realtime else 0.0)
+                    why = service.run_replay(replay_source, cfg.speed if cfg.realtime else 0.0)
                 except RecordingError as exc:  # nothing readable at all
                     service.report_error("front", "recording", str(exc), dropped=False)
                     service.heartbeat.set("error", str(exc))

@@ -14,7 +14,8 @@ checks (the first that applies wins):
 3. a traffic light read with confidence as red -> WAIT (the light has priority);
 4. any approaching vehicle whose time to the safety margin, lower bound, is not later than
    crossing time + reaction margin; a vehicle whose speed is not measured yet; a vehicle just
-   lost from view close by -> WAIT, naming it;
+   lost from view close by (until all of its longest plausible length has passed); a vehicle
+   the front camera sees on the crossing itself -> WAIT, naming it;
 5. the side camera has watched for less than ``min_watch_s`` or the road has been clear for less
    than ``min_clear_s`` -> WAIT ("watching the road");
 6. otherwise CROSS, with how long the road is clear for.
@@ -33,6 +34,8 @@ from services.crossroad.ranging import RangeEstimate
 from services.crossroad.road import RoadState
 
 KMH = 1 / 3.6
+#: Longest plausible length per class (m): a lost vehicle is "passing" until all of it is past.
+VEHICLE_LENGTH_M = {"car": 5.5, "truck": 18.0, "bus": 15.0, "motorcycle": 2.5, "bicycle": 2.0}
 
 
 @dataclass
@@ -57,7 +60,6 @@ class DecisionConfig:
     #: A lost approaching vehicle is assumed to be passing in front until this long after loss
     #: plus the time its length needs (it may be hidden or out of the side camera's view).
     lost_hold_s: float = 2.0
-    vehicle_length_m: float = 5.0
 
     def crossing_time_s(self) -> float:
         return self.road_width_m / self.walking_speed_mps
@@ -104,6 +106,8 @@ class DecisionInputs:
     occluded_from_m: float | None = None
     occluder_id: int | None = None
     clear_since_s: float | None = None
+    #: Vehicles the front camera sees on the crossing itself: (track id, class, distance or None).
+    front_near: list[tuple[int, str, float | None]] = field(default_factory=list)
 
 
 @dataclass
@@ -172,10 +176,14 @@ def decide(inp: DecisionInputs, cfg: DecisionConfig) -> Decision:
         if not e.approaching or e.distance_m is None:
             continue
         v = max(e.speed_mps or 0.0, 1.0)
-        hold = cfg.lost_hold_s + (cfg.vehicle_length_m + cfg.safety_margin_m) / v
+        length = VEHICLE_LENGTH_M.get(lv.class_name, max(VEHICLE_LENGTH_M.values()))
+        hold = cfg.lost_hold_s + (length + 2 * cfg.safety_margin_m) / v
         if now - lv.lost_at_s < hold and (e.time_to_margin_low_s is None or e.time_to_margin_low_s < needed_s):
             return out("WAIT", f"{lv.class_name} from the {side} passing, out of view",
                        blocking_track_id=lv.track_id)
+    for tid, cls, dist in inp.front_near:
+        where = f" {dist:.0f} m" if dist is not None else ""
+        return out("WAIT", f"{cls} on the crossing{where} in front of you", blocking_track_id=tid)
     if worst is not None and worst[0] <= needed_s:
         t, tv = worst
         return out("WAIT", f"{tv.class_name} from the {side}, reaches the crossing in {t:.0f} s",

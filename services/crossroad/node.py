@@ -52,9 +52,10 @@ def _finite(x: float | None) -> float | None:
 def truth_boxes(truth: SimTruth, camera: str) -> list[TrueBox]:
     """True vehicle boxes of ``camera`` from a SimTruth.
 
-    Accepted vehicle maps: ``{"id", "class_name" | "class", "boxes_px": {camera: [x1,y1,x2,y2]},
-    "visible": {camera: fraction}}`` or one entry per view ``{"id", "class_name", "camera",
-    "box_xyxy_px", "visible_fraction"}``.
+    Accepted vehicle maps: the simulator's (``services/capture/sim/traffic.py``: ``{"id",
+    "class", "boxes_px": {camera: [x1,y1,x2,y2] | None}, "occluded": {camera: fraction | None}}``),
+    with ``"visible": {camera: fraction}`` accepted instead of ``occluded``, or one entry per view
+    ``{"id", "class_name", "camera", "box_xyxy_px", "visible_fraction"}``.
     """
     out = []
     for i, v in enumerate(truth.vehicles):
@@ -67,7 +68,8 @@ def truth_boxes(truth: SimTruth, camera: str) -> list[TrueBox]:
         box, vis = None, 1.0
         if isinstance(v.get("boxes_px"), dict):
             box = v["boxes_px"].get(camera)
-            vis = float((v.get("visible") or {}).get(camera, 1.0))
+            occ = (v.get("occluded") or {}).get(camera)
+            vis = float((v.get("visible") or {}).get(camera, 1.0 if occ is None else 1.0 - float(occ)))
         elif v.get("camera") == camera:
             box = v.get("box_xyxy_px")
             vis = float(v.get("visible_fraction", 1.0))

@@ -17,7 +17,7 @@ from services.crossroad.decision import (Decision, DecisionInputs, LostView, Tra
                                          occlusion_start_m)
 from services.crossroad.detector_model import reliable_range_m, size_profile
 from services.crossroad.lights import LightReading
-from services.crossroad.ranging import Intrinsics, RangeEstimate, estimate
+from services.crossroad.ranging import Intrinsics, RangeEstimate, distance_from_box, estimate
 from services.crossroad.road import RoadRecognizer, RoadState
 from services.crossroad.speech import Speaker
 from services.crossroad.tracker import Tracker, TrackState
@@ -29,7 +29,13 @@ log = logging.getLogger(__name__)
 SIDE_RUNNING_S = 1.0
 WATCH_RESET_S = 1.0
 #: Lost tracks kept for the decision (s).
-LOST_KEEP_S = 6.0
+LOST_KEEP_S = 8.0
+#: A front-camera vehicle this far beyond the far kerb still counts as on the crossing (m).
+FRONT_NEAR_EXTRA_M = 1.0
+#: A box within this of the top/bottom image edge is cut; cut and this wide (share of the image)
+#: it is taken as near whatever its pinhole distance says.
+EDGE_PX = 2.0
+TRUNCATED_NEAR_WIDTH = 0.3
 
 
 @dataclass
@@ -68,6 +74,7 @@ class CrossroadPipeline:
         self.side_estimates: dict[str, list[tuple[TrackState, RangeEstimate]]] = {"left": [], "right": []}
         self.lost: dict[str, list[LostView]] = {"left": [], "right": []}
         self.front_last: float | None = None
+        self.front_near: list[tuple[int, str, float | None]] = []
         self.light: LightReading | None = None
         self.light_t: float | None = None
         self.detector_ok, self.detector_error = True, ""
@@ -103,6 +110,7 @@ class CrossroadPipeline:
         vehicles = [d for d in detections if d[0] != "traffic light"]
         tracks = self.front_tracker.update(t_s, vehicles)
         self.front_last = t_s
+        self.front_near = self._front_near(tracks)
         if self.mode == "deciding":
             self.road.observe_front(t_s, tracks)
         if light is not None and light.state != "unknown":
@@ -110,6 +118,24 @@ class CrossroadPipeline:
         elif self.light_t is not None and t_s - self.light_t > 1.0:
             self.light = None
         return tracks
+
+    def _front_near(self, tracks: list[TrackState]) -> list[tuple[int, str, float | None]]:
+        """Front-camera vehicles on the crossing: nearer than the far kerb, or cut by the image
+        edge and big (a truncated box under-measures height, so its distance is not trusted)."""
+        intr = self.intr["front"]
+        limit = self.dcfg.kerb_offset_m + self.dcfg.road_width_m + FRONT_NEAR_EXTRA_M
+        near = []
+        for t in tracks:
+            if not t.confirmed:
+                continue
+            x1, y1, x2, y2 = t.box
+            d, _, _ = distance_from_box(t.box, t.class_name, intr, self.rcfg.mode)
+            cut = y1 <= EDGE_PX or y2 >= intr.height - EDGE_PX
+            if d <= limit:
+                near.append((t.track_id, t.class_name, d))
+            elif cut and (x2 - x1) >= TRUNCATED_NEAR_WIDTH * intr.width:
+                near.append((t.track_id, t.class_name, None))
+        return near
 
     def on_side(self, camera: str, t_s: float, detections: list, depth_at=None) -> list[tuple[TrackState, RangeEstimate]]:
         last = self.side_last.get(camera)
@@ -175,7 +201,7 @@ class CrossroadPipeline:
             tracks=[v for v in views if v.confirmed or v.estimate.approaching],
             lost=list(self.lost.get(cam, [])), births_last_s=births,
             light=self.light, reliable_range_m=rng, occluded_from_m=occ, occluder_id=occ_id,
-            clear_since_s=(-math.inf if warm else self.clear_since))
+            clear_since_s=(-math.inf if warm else self.clear_since), front_near=list(self.front_near))
 
     def _class_of(self, camera: str, track_id: int | None) -> str | None:
         if track_id is None:

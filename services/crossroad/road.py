@@ -28,7 +28,8 @@ class RoadConfig:
     #: The road stays "in view" this long after the last crossing vehicle.
     memory_s: float = 30.0
     #: ... unless the user walked this far or turned this much since (odometry).
-    forget_walk_m: float = 3.0
+    #: (walking up to the kerb after seeing the road must not forget it: 15 m, not 3)
+    forget_walk_m: float = 15.0
     forget_turn_deg: float = 45.0
 
 

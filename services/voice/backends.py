@@ -29,6 +29,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import logging
+import os
 import queue
 import re
 import shutil
@@ -60,6 +61,9 @@ CHARS_PER_WORD = 6.0
 DEVICE_PIECE_S = 0.02
 #: A threaded synthesis checks for cancel this often while waiting for the next chunk.
 THREAD_POLL_S = 0.005
+#: piper inference threads (see PiperBackend._limit_threads) and the niceness of its thread.
+PIPER_THREADS = 1
+SYNTH_NICE = 10
 #: A chunk whose peak is below this (-44 dBFS) is silence for trimming.
 SILENCE_PEAK = 200
 
@@ -294,6 +298,14 @@ class SilentBackend(TtsBackend):
         return _GeneratorSynthesis(gen(), self.sample_rate)
 
 
+def _lower_thread_priority() -> None:
+    """Nice the calling thread (Linux: per thread) so slow synthesis yields to the urgent path."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), SYNTH_NICE)
+    except (AttributeError, OSError) as exc:  # not Linux, or not permitted: only slower preemption
+        log.debug("could not lower the synthesis thread's priority: %s", exc)
+
+
 def find_piper_model(voice: str) -> Path | None:
     """An ``.onnx`` path given directly, or the first ``.onnx`` inside an installed voice package."""
     if voice.endswith(".onnx"):
@@ -326,11 +338,28 @@ class PiperBackend(TtsBackend):
         piper = importlib.import_module("piper")
         t0 = time.monotonic()
         self._voice = piper.PiperVoice.load(str(model))
+        self._limit_threads(model)
         log.info("piper voice %s loaded in %.1f s", model, time.monotonic() - t0)
         self.sample_rate = int(getattr(getattr(self._voice, "config", None), "sample_rate", 22050))
 
+    def _limit_threads(self, model: Path) -> None:
+        """One inference thread: an utterance being computed must leave a core for espeak-ng's
+        urgent path (measured: with onnxruntime's default threads an urgent warning preempting
+        piper speech took a median 87 ms, p99 166 ms, against 13 / 45 ms behind espeak speech)."""
+        try:
+            import onnxruntime as ort
+
+            opts = ort.SessionOptions()
+            opts.intra_op_num_threads = PIPER_THREADS
+            opts.inter_op_num_threads = 1
+            self._voice.session = ort.InferenceSession(str(model), sess_options=opts,
+                                                       providers=["CPUExecutionProvider"])
+        except Exception as exc:  # keep piper's own session: slower preemption, still works
+            log.warning("piper: could not limit onnxruntime threads: %s", exc)
+
     def start(self, text: str) -> Synthesis:
         def gen() -> Iterator[np.ndarray]:
+            _lower_thread_priority()
             for chunk in self._voice.synthesize(text):
                 if getattr(chunk, "sample_channels", 1) != 1:
                     raise DeviceError("piper: expected mono audio chunks")

@@ -130,7 +130,8 @@ class Stack:
     def env(self) -> dict[str, str]:
         env = {k: v for k, v in os.environ.items() if not k.startswith(("WG_", "COMPOSE_"))}
         env.update({"COMPOSE_PROJECT_NAME": self.project, "WG_IMAGE": self.image, "WG_DEVICE": DEVICE,
-                    "WG_CERTS": str(self.certs), "WG_RECORDINGS": str(self.recordings), **self.extra_env})
+                    "WG_CERTS": str(self.certs), "WG_RECORDINGS": str(self.recordings), "WG_VOICE_OUTPUT": "null",
+                    **self.extra_env})
         return env
 
     def run_compose(self, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -210,11 +211,12 @@ class Stack:
         return {"WAYGUIDE_BUS_DEVICE": DEVICE, "WAYGUIDE_BUS_MODE": "client",
                 "WAYGUIDE_BUS_CONNECT": "tcp/127.0.0.1:7447", "PYTHONUNBUFFERED": "1"}
 
-    def one_off(self, name: str, command: list[str], entrypoint: list[str] | None = None, pod: str = "headset"):
+    def one_off(self, name: str, command: list[str], entrypoint: list[str] | None = None, pod: str = "headset",
+                volumes: dict | None = None):
         c = self.client.containers.run(
             self.image, command, entrypoint=entrypoint, name=f"{self.project}_{name}_{len(self.one_offs)}",
             network_mode=f"container:{self.container(pod).id}", environment=self._bus_env(), detach=True,
-            volumes={str(self.recordings): {"bind": "/recordings", "mode": "ro"}},
+            volumes={str(self.recordings): {"bind": "/recordings", "mode": "ro"}, **(volumes or {})},
             labels={"wayguide.test": self.project})
         self.one_offs.append(c)
         return c

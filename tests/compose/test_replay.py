@@ -43,9 +43,13 @@ DISTANCE_REL_TOL, DISTANCE_ABS_TOL_M = 0.15, 0.5
 #: The gap opens 1.5 s before the walker starts crossing (scenarios.build_crossing); CROSS must not
 #: come before it (minus a frame's worth of slack).
 GAP_LEAD_S, CROSS_EARLY_SLACK_S = 1.5, 0.2
+#: What an "offline" announcement says (voice's phrases: service_stopped, service_missing).
+OFFLINE_WORDS = ("stopped", "offline", "not running")
 OBSERVED_TOPICS = ["voice/event", "crossroad/state", "odometry/pose", "obstacles/hazards", "sim/truth",
                    "capture/health", "odometry/health", "obstacles/health", "crossroad/health", "voice/health"]
 STAMP_FIELDS = ("stamp_ns", "true_stamp_ns")
+#: How long the bad-input feeder runs (seconds of frames at 15 Hz, every other payload bad).
+BAD_INPUT_S = 8.0
 
 
 # -- recordings --------------------------------------------------------------------------------------
@@ -258,7 +262,9 @@ def test_link_cut_mid_walk(services, walk):
     t_back = stack.restore_link()
     lines = finish(stack, obs, feeder, walk, tail_s=5.0)
 
-    offline = [(t, s) for t, s in said(lines, "crossing assistant stopped") if t >= t_cut]
+    # "Warning: the crossing assistant stopped." (or a combined "... and the crossing assistant stopped.")
+    offline = [(t, s) for t, s in said(lines, "crossing assistant") if t >= t_cut
+               and any(w in s.lower() for w in OFFLINE_WORDS)]
     assert offline, "the headset must say the crossing assistant stopped when the link is cut"
     assert offline[0][0] - t_cut <= OFFLINE_WITHIN_S, f"said {offline[0][0] - t_cut:.2f} s after the cut"
 
@@ -321,3 +327,33 @@ def test_corrupt_frames_and_truncated_recording(services, walk):
               for s in BELTPACK_SERVICES}
     assert any(v > 0 for v in errors.values()), f"the corrupt frames must reach the services and be rejected: {errors}"
     assert times(lines2, "/obstacles/hazards"), "obstacles must keep working on the truncated recording"
+
+
+def test_bad_frames_from_capture_crash_nothing(services):
+    """Capture sends torn, random, empty, wrongly sized and wrongly typed frames among good ones:
+    no service crashes or restarts, the bad ones are counted as decode errors, obstacles keeps
+    publishing on the good ones. (Needs no simulator: synthetic frames.)"""
+    stack = services
+    watched = [*BELTPACK_SERVICES, *HEADSET_SERVICES]
+    before = {s: stack.restarts(s) for s in watched}
+    obs = stack.start_observer(["obstacles/hazards", "odometry/health", "obstacles/health", "crossroad/health"])
+    t0 = time.time()
+    feeder = stack.one_off("badfeeder", ["/feeders/bad_input_feeder.py", str(BAD_INPUT_S)], entrypoint=["python"],
+                           volumes={str(Path(__file__).parent): {"bind": "/feeders", "mode": "ro"}})
+    rc = wait_exit(feeder, BAD_INPUT_S + 60)
+    assert rc == 0, feeder.logs().decode(errors="replace")[-2000:]
+    time.sleep(2.0)
+    lines = observed(obs)
+    obs.stop(timeout=3)
+    after = {s: stack.restarts(s) for s in watched}
+    assert after == before, f"a service restarted on bad input: {before} -> {after}"
+    for s in watched:
+        c = stack.container(s)
+        c.reload()
+        assert c.status == "running", f"{s} is {c.status}"
+    stack.wait_healthy(watched, 30)
+    errors = {s: (last_msg(lines, f"/{s}/health") or {}).get("counters", {}).get("bus_decode_errors", 0)
+              for s in BELTPACK_SERVICES}
+    assert errors["obstacles"] > 0, (
+        f"the bad frames must reach the services and be rejected, counted: {errors}")
+    assert [t for t in times(lines, "/obstacles/hazards") if t > t0 + 2.0], "obstacles must go on with the good frames"

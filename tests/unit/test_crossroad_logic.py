@@ -129,7 +129,7 @@ def test_side_on_cars_moving_right_enable_the_left_camera_and_road_is_forgotten(
     r2.observe_front(1.0, [FakeTrack(1, (100, 200, 300, 270), -150.0)])
     assert r2.state(1.0).wanted_camera == "right"
     r2.anchor_pose(0, 0, 0)
-    r2.observe_pose(0, 5.0, 0)  # walked away
+    r2.observe_pose(0, 20.0, 0)  # walked away
     assert not r2.state(1.5).road_in_view
 
 

@@ -44,6 +44,10 @@ def test_deterministic_by_seed():
     assert np.array_equal(a[1].depth_mm, b[1].depth_mm)
     assert a[1].imu == b[1].imu
     assert not np.array_equal(a[1].color_bgr, c[1].color_bgr)
+    # Iterating the same simulator twice gives the same frames (noise sources are re-seeded).
+    sim = Simulator("corridor", seed=5, duration_s=2 / 30.0 + 0.01, length_m=20.0)
+    again = [f.depth_mm for f in sim.frames()]
+    assert np.array_equal(again[1], [f.depth_mm for f in sim.frames()][1])
 
 
 def test_unknown_parameter_and_scenario_are_errors():

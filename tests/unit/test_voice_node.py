@@ -192,3 +192,36 @@ def test_node_earcon_track_has_intended_rate_and_pan(tmp_path):
     a = E.analyse(x[: int(1.4 * sr)], sr)
     assert a.mean_period_s == pytest.approx(E.beep_period_s(1.0), rel=0.05)
     assert a.pan > 0.5
+
+
+def test_espeak_trailing_silence_is_not_played(tmp_path):
+    """espeak-ng ends every utterance with ~300 ms of silence; the next message must not wait for it."""
+    import shutil
+    import wave
+
+    import numpy as np
+
+    from services.voice.backends import EspeakBackend, WavSink
+
+    if shutil.which("espeak-ng") is None:
+        pytest.skip("espeak-ng not installed (scripts/system-deps.sh)")
+    text = "Wait. Car from the left."
+    raw, sr = EspeakBackend().synthesize(text)
+    net = FakeNetwork()
+    bus, peer = FakeBus("wg0", net), FakeBus("wg0", net)
+    got = []
+    peer.subscribe("voice/event", lambda k, m: got.append(m))
+    stop = StopFlag()
+    node = VoiceNode(bus, VoiceConfig(watched=[], earcons=False), EspeakBackend(), WavSink(tmp_path), stop).start()
+    try:
+        peer.publish("voice/request", SpeechRequest(header(0, "t"), "w", text, "high", "test", "w", 5.0))
+        end = time.monotonic() + 5
+        while not any(e.event == "finished" for e in got) and time.monotonic() < end:
+            time.sleep(0.01)
+    finally:
+        node.close()
+    fin = [e for e in got if e.event == "finished"][0]
+    assert fin.duration_s < len(raw) / sr - 0.2
+    with wave.open(fin.audio_path) as w:
+        played = np.frombuffer(w.readframes(w.getnframes()), dtype="<i2")
+    assert np.abs(played[-2048:]).max() > 200  # ends on speech, not on a pause

@@ -48,8 +48,11 @@ def _plain(v: Any) -> Any:
 
 
 def write_recording(scenario: str, seed: int, duration_s: float, out_dir: str | Path, side_cameras: bool = False,
-                    device: str = "wg0", **params: Any) -> Path:
-    """Simulate and write the recording; returns the MCAP path."""
+                    device: str = "wg0", compress: bool = False, **params: Any) -> Path:
+    """Simulate and write the recording; returns the MCAP path.
+
+    ``compress``: JPEG colour / PNG depth payloads (what capture sends across hosts; ~10x smaller
+    files, JPEG artefacts included) instead of raw bgr8 / 16UC1 (~1.5 MB per front frame)."""
     from wayguide.config import effective_path_for, write_effective
 
     out = Path(out_dir)
@@ -69,8 +72,8 @@ def write_recording(scenario: str, seed: int, duration_s: float, out_dir: str | 
     with RecordingWriter(path, meta) as writer, open(out / "truth.jsonl", "w") as tj:
         for f in sim.frames(side_cameras=sides):
             hdr = Header(f.seq, f.stamp_ns, FRAME_IDS["front"])
-            writer.write(k_color, images.color_msg(hdr, f.color_bgr).encode(), f.stamp_ns)
-            writer.write(k_depth, images.depth_msg(hdr, f.depth_mm, sim.depth_units_m).encode(), f.stamp_ns)
+            writer.write(k_color, images.color_msg(hdr, f.color_bgr, compress).encode(), f.stamp_ns)
+            writer.write(k_depth, images.depth_msg(hdr, f.depth_mm, sim.depth_units_m, compress).encode(), f.stamp_ns)
             writer.write(k_info, camera_info(f.seq, f.stamp_ns, "front", sim.intrinsics["front"],
                                              sim.depth_units_m).encode(), f.stamp_ns)
             imu = ImuBatch(Header(f.seq, f.stamp_ns, "imu"), [s for s, _, _ in f.imu],
@@ -78,7 +81,7 @@ def write_recording(scenario: str, seed: int, duration_s: float, out_dir: str | 
             writer.write(k_imu, imu.encode(), f.stamp_ns)
             for name, img in f.side.items():
                 shdr = Header(f.seq, f.stamp_ns, FRAME_IDS[name])
-                writer.write(key(device, f"camera/{name}/color"), images.color_msg(shdr, img).encode(), f.stamp_ns)
+                writer.write(key(device, f"camera/{name}/color"), images.color_msg(shdr, img, compress).encode(), f.stamp_ns)
                 writer.write(key(device, f"camera/{name}/info"),
                              camera_info(f.seq, f.stamp_ns, name, sim.intrinsics[name], None).encode(), f.stamp_ns)
             tr = _plain(f.truth)
@@ -91,7 +94,7 @@ def write_recording(scenario: str, seed: int, duration_s: float, out_dir: str | 
                                          + "\n".join(sim.trajectory_tum()) + "\n")
     write_effective(effective_path_for(path), {
         "sim": {"scenario": scenario, "seed": seed, "duration_s": duration_s, "side_cameras": side_cameras,
-                "device": device, "frames": n},
+                "device": device, "frames": n, "compress": compress},
         "sim_params": dataclasses.asdict(sim.params),
         "scenario_params": sim.scenario_params,
         "scene_info": _plain(sim.scene.info),
@@ -125,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.add_argument("--out", default="results/sim", help="output folder")
         parser.add_argument("--side-cameras", action="store_true", help="render the left/right webcams too")
         parser.add_argument("--device", default="wg0")
+        parser.add_argument("--compress", action="store_true",
+                            help="JPEG colour / PNG depth payloads (10x smaller files) instead of raw")
         parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                             help="override a scenario or sensor parameter (JSON value), repeatable; "
                                  f"common ones: {', '.join(f.name for f in dataclasses.fields(SimParams))}")
@@ -142,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
             k, v = item.split("=", 1)
             params[k.strip()] = _parse_value(v)
         path = write_recording(args.scenario, args.seed, args.duration, args.out, args.side_cameras, args.device,
-                               **params)
+                               args.compress, **params)
         print(f"wrote {path}")
         return 0
 

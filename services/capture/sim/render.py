@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.capture.sim.world import MIP_LEVELS, NEAR_M, TEXTURE_SIZE, Box, Primitive, World
+from services.capture.sim.world import MIP_LEVELS, NEAR_M, TEXTURE_SIZE, Box, Plane, Primitive, Quad, World
 
 
 @dataclass(frozen=True)
@@ -280,30 +280,65 @@ class Renderer:
             a0, a1 = int(starts[i + 1]) - first, int(starts[i + 2]) - first
             t = ts[a0:a1]
             ddx, ddy, ddz = sdx[a0:a1], sdy[a0:a1], sdz[a0:a1]
-            px = o[0] + t * ddx
-            py = o[1] + t * ddy
-            pz = o[2] + t * ddz
-            if isinstance(p, Box):
-                p.__dict__["_face_hint"] = p.single_face(o)
-            nx, ny, nz, uu, vv = p.surface(px, py, pz)
             dn = sdn[a0:a1]
-            cos_inc = np.abs(nx * ddx + ny * ddy + nz * ddz) / dn
-            scos[a0:a1] = cos_inc
             mat = world.materials[p.material]
+            flat = None
+            if isinstance(p, Plane):
+                flat = (2, 1.0)
+            elif isinstance(p, Quad):
+                flat = (p.axis, p.sign)
+            elif isinstance(p, Box):
+                flat = p.single_face(o)
+            if flat is not None:
+                # One flat face: constant normal, so the lighting is one number and the surface
+                # coordinates are two of the hit point's coordinates (far fewer array passes).
+                axis, sign = flat
+                dsel = (ddx, ddy, ddz)
+                cos_inc = np.abs(dsel[axis]) / dn
+                if isinstance(p, Plane):
+                    uu = o[0] + t * ddx
+                    vv = o[1] + t * ddy
+                    py = vv
+                else:
+                    c, hs = p.center_m, p.size_m  # Box and Quad: coordinates from the face corner
+                    ua, va = {0: (1, 2), 1: (0, 2), 2: (0, 1)}[axis]
+                    uu = np.float32(o[ua] - c[ua] + hs[ua] / 2) + t * dsel[ua]
+                    vv = np.float32(o[va] - c[va] + hs[va] / 2) + t * dsel[va]
+                    py = (vv + np.float32(c[1] - hs[1] / 2)) if va == 1 else (
+                        (uu + np.float32(c[1] - hs[1] / 2)) if ua == 1 else None)
+                nvec = [0.0, 0.0, 0.0]
+                nvec[axis] = sign
+                shade_c = np.float32(light.ambient + light.diffuse * max(0.0, float(np.dot(nvec, L))))
+                nz = np.float32(nvec[2])
+            else:
+                px = o[0] + t * ddx
+                py = o[1] + t * ddy
+                pz = o[2] + t * ddz
+                nx, ny, nz, uu, vv = p.surface(px, py, pz)
+                cos_inc = np.abs(nx * ddx + ny * ddy + nz * ddz) / dn
+                shade_c = None
+            scos[a0:a1] = cos_inc
             if mat.emissive:
                 sval[a0:a1] = one
                 continue
             footprint = t * dn * inv_f / np.maximum(cos_inc, np.float32(0.1))
             out = self._sample(world.texture_stack(p.material), mat.texel_m, uu, vv, footprint)
-            im = np.floor((uu + vv * np.float32(0.7)) * inv_macro).astype(np.int32) & (msize - 1)
-            jm = np.floor((vv - uu * np.float32(0.7)) * inv_macro).astype(np.int32) & (msize - 1)
-            out *= np.take(macro, jm * msize + im)
-            shade = np.maximum(nx * L[0] + ny * L[1] + nz * L[2], np.float32(0.0))
-            shade *= np.float32(light.diffuse)
-            shade += np.float32(light.ambient)
+            if p.tag in ("floor", "wall", "ceiling"):
+                # Large-scale wear/dirt on big surfaces only (small objects do not need it).
+                im = np.floor((uu + vv * np.float32(0.7)) * inv_macro).astype(np.int32) & (msize - 1)
+                jm = np.floor((vv - uu * np.float32(0.7)) * inv_macro).astype(np.int32) & (msize - 1)
+                out *= np.take(macro, jm * msize + im)
+            if shade_c is not None:
+                shade = shade_c
+            else:
+                shade = np.maximum(nx * L[0] + ny * L[1] + nz * L[2], np.float32(0.0))
+                shade *= np.float32(light.diffuse)
+                shade += np.float32(light.ambient)
             if light.pools_period_m > 0:
+                if py is None:
+                    py = o[1] + t * ddy
                 phase = np.cos(py * np.float32(2 * math.pi / light.pools_period_m))
-                shade *= one - np.float32(light.pools_depth * 0.5) * (one - phase)
+                shade = shade * (one - np.float32(light.pools_depth * 0.5) * (one - phase))
             out *= shade
             if mat.kind == "car":
                 # Windows: dark glass band on the upper part of vehicle sides and ends.
@@ -391,6 +426,10 @@ D455_MIN_M = 0.40
 D455_MAX_M = 10.0
 
 
+#: Margin of the noise banks around the image size (random window offsets per frame).
+BANK_PAD_PX = 96
+
+
 class DepthNoise:
     """What a D455 makes of a true depth image.
 
@@ -429,7 +468,9 @@ class DepthNoise:
         self._bank_shape = None
 
     def _make_banks(self, h: int, w: int) -> None:
-        H, W = 2 * h, 2 * w
+        # Banks a little larger than the image; each frame takes a random window (and the windows
+        # of the different banks are drawn independently), far cheaper than fresh noise.
+        H, W = h + BANK_PAD_PX, w + BANK_PAD_PX
         rng = self._rng
         white = rng.standard_normal((H, W), dtype=np.float32)
         corr = cv2.GaussianBlur(rng.standard_normal((H, W), dtype=np.float32), (0, 0), 1.5)

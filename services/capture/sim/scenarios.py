@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from services.capture.sim.motion import Leg
-from services.capture.sim.world import (Box, Cylinder, HazardSpec, Lighting, Plane, World, add_corridor,
+from services.capture.sim.world import (Box, Cylinder, HazardSpec, Lighting, Plane, Quad, World, add_corridor,
                                         rect_footprint)
 
 PERSON_MATERIALS = ("person_a", "person_b", "person_c")
@@ -73,7 +73,8 @@ class Person:
     def update(self, t_s: float) -> None:
         x, y = self.position(t_s)
         # Walking people bob too (~3 cm at ~2 Hz).
-        bob = 0.015 * math.cos(2 * math.pi * 1.9 * t_s + hash(self.id) % 7) if self.speed_mps > 0 else 0.0
+        phase0 = sum(ord(c) for c in self.id) % 7  # stable across processes (str hash is salted)
+        bob = 0.015 * math.cos(2 * math.pi * 1.9 * t_s + phase0) if self.speed_mps > 0 else 0.0
         for p in self.prims:
             p.center_m = (x, y)
         self.prims[0].z1_m = self.height_m - 0.25 + bob
@@ -123,8 +124,9 @@ def _rng(seed: int, name: str) -> np.random.Generator:
 def _add_people_in_corridor(world: World, rng, n: int, x_c: float, width: float, y0: float, y1: float,
                             people: list[Person], towards: bool = True) -> None:
     for k in range(n):
-        lane = rng.uniform(-0.3, 0.3) * width + (0.35 if k % 2 == 0 else -0.35)
-        x = x_c + np.clip(lane, -width / 2 + 0.3, width / 2 - 0.3)
+        # Keep clear of the walker's line: body radius + the walker's shoulder (~0.25 m each).
+        side = 1.0 if k % 2 == 0 else -1.0
+        x = x_c + side * float(rng.uniform(0.55, max(0.56, width / 2 - 0.25)))
         ya = rng.uniform(y0 + 8, y1)
         yb = y0 + rng.uniform(0, 4)
         pts = [(x, ya), (x, yb)] if towards else [(x, yb), (x, ya)]
@@ -158,11 +160,11 @@ def build_corridor(seed: int, p: dict[str, Any]) -> Scene:
     for k in range(int(length / 5)):
         side = rng.choice([-1, 1])
         yc = rng.uniform(0, length)
-        x = side * (width / 2 - 0.01)
+        x = side * (width / 2 - 0.005)
         w_ = rng.uniform(0.4, 1.0)
-        world.add(Box(center_m=(x, yc, rng.uniform(1.0, 1.7)), size_m=(0.03, w_, rng.uniform(0.4, 0.9)),
-                      material=str(rng.choice(["board", "box_cardboard", "wall_bricks"])), obj=f"poster{k}",
-                      tag="wall"))
+        world.add(Quad(center_m=(x, yc, rng.uniform(1.0, 1.7)), size_m=(0.0, w_, rng.uniform(0.4, 0.9)),
+                       normal=(-float(side), 0.0, 0.0), material=str(rng.choice(["board", "box_cardboard", "wall_bricks"])),
+                       obj=f"poster{k}", tag="wall"))
     world.add_hazard(HazardSpec("wall_end", "wall", "wall", height, "wallEnd",
                                 footprint_m=rect_footprint(-width / 2, width / 2, length + 3.0, length + 3.2)))
     world.add_hazard(HazardSpec("wall_left", "wall", "wall", height, "wallL",
@@ -356,21 +358,37 @@ def build_stops(seed: int, p: dict[str, Any]) -> Scene:
     add_corridor(world, length, width, 3.2, floor_material=str(rng.choice(["floor_tiles", "floor_noise"])),
                  segment_m=6.0, y0_m=-3.0, wall_material=["wall_noise", "wall_bricks"], rng=rng, blank_frac=0.1)
     course = Course(0.0, 0.0, 90.0)
-    t = 1.0
     while course.y < length - 12:
         dur = float(rng.uniform(8.0, 15.0))
         course.stop(dur)
         course.walk(float(rng.uniform(2.0, 4.0)))
+    # Where and when the walker stands (to send people across in front of it, never through it).
+    from services.capture.sim.motion import Walker
+
+    probe = Walker(course.legs, float(p.get("_duration_s", 120.0)), seed=seed, start_delay_s=2.0)
+    windows = []
+    starts = [t for t, n in probe.events if n == "stop_start"]
+    ends = [t for t, n in probe.events if n == "stop_end"]
+    for t0, t1 in zip(starts, ends):
+        windows.append((t0, t1, probe.sample("s", t0)))
     people: list[Person] = []
     for k in range(int(p["n_people"])):
-        y = float(rng.uniform(2.0, 12.0))
-        if rng.random() < 0.6:  # crossing the view left <-> right
-            pts = [(-width / 2 + 0.4, y), (width / 2 - 0.4, y)]
+        if windows and rng.random() < 0.65:  # crossing the view left <-> right during a stop
+            t0, t1, y_stop = windows[int(rng.integers(len(windows)))]
+            y = y_stop + float(rng.uniform(1.8, 6.0))
+            v = float(rng.uniform(0.8, 1.4))
+            span = width - 0.8
+            wait = float(rng.uniform(t0, max(t0, t1 - span / v)))
+            dirn = 1 if rng.random() < 0.5 else -1
+            pts = [(-dirn * span / 2, y), (dirn * span / 2, y)]
+            loop = False
         else:  # coming towards / going away, off the walker's line
             x = float(rng.choice([-1, 1]) * rng.uniform(0.8, width / 2 - 0.4))
+            y = float(rng.uniform(2.0, 12.0))
             pts = [(x, y + 10), (x, 1.0)]
-        person = Person(f"person{k}", pts, float(rng.uniform(0.8, 1.4)), float(rng.uniform(1.55, 1.9)),
-                        wait_s=float(rng.uniform(0, 6)), material=PERSON_MATERIALS[k % 3])
+            v, wait, loop = float(rng.uniform(0.8, 1.4)), float(rng.uniform(0, 6)), True
+        person = Person(f"person{k}", pts, v, float(rng.uniform(1.55, 1.9)), wait_s=wait, loop=loop,
+                        material=PERSON_MATERIALS[k % 3])
         person.build(world)
         people.append(person)
     return Scene("stops", world, course.legs, (0.0, 0.0), 90.0, 2.0, people, info={"width_m": width})
@@ -505,6 +523,8 @@ def build_hazards(seed: int, p: dict[str, Any]) -> Scene:
     stop_at = float(rng.uniform(0.5, 1.0))
     course.walk(max(0.5, y_kerb - course.y - stop_at - 0.1)).event("at_kerb").stop(1e4)
     if not outdoor:
+        world.add(Box.from_bounds(-width / 2 - 0.2, width / 2 + 0.2, -3.0, y_kerb + 6.0, 3.0, 3.1, material="ceiling",
+                                  obj="ceiling", tag="ceiling"))
         for x in (-width / 2 - 0.1, width / 2 + 0.1):
             world.add(Box(center_m=(x, (y_kerb - 3.0) / 2, 1.5), size_m=(0.2, y_kerb + 3.0, 3.0),
                           material=str(rng.choice(["wall_noise", "wall_bricks"])), obj="wall_side", tag="wall"))

@@ -246,6 +246,20 @@ class Simulator:
             T[:3, :3] = _rot_y(sgn * a)
             T[:3, 3] = (sgn * P.side_offset_m, 0.0, -0.02)
             self.T_front_side[name] = T
+        self._reset_noise()
+        self._events = sorted(self.walker.events)
+        # Frame timing, fixed up front (so trajectory_tum needs no rendering).
+        times = self.frame_times()
+        trng = np.random.default_rng([self.seed, 5151])
+        jit = trng.normal(0.0, P.stamp_jitter_ms * 1e-3, len(times)) if P.stamp_jitter_ms > 0 else np.zeros(len(times))
+        drop = trng.random(len(times)) < P.frame_drop_prob
+        drop[:1] = False
+        #: (seq, true time s, reported stamp ns) of the frames delivered.
+        self.schedule = [(k, t, int(EPOCH_NS + round((t + jit[k]) * 1e9))) for k, t in enumerate(times) if not drop[k]]
+
+    def _reset_noise(self) -> None:
+        """(Re)create every noise source from the seed, so each ``frames()`` run is identical."""
+        P = self.params
         self.renderer = Renderer(self.world, self.true_intrinsics["front"], seed=self.seed, color_noise=P.color_noise)
         self._side_renderers: dict[str, Renderer] = {}
         self.depth_noise = DepthNoise(self.seed, self.true_intrinsics["front"], max_m=P.depth_max_m,
@@ -256,15 +270,6 @@ class Simulator:
         self.imu_model = ImuModel(accel_noise_mps2=0.02 * P.imu_noise_scale, gyro_noise_radps=0.003 * P.imu_noise_scale,
                                   gyro_bias_radps=0.005 * P.imu_noise_scale, accel_bias_mps2=0.03 * P.imu_noise_scale,
                                   misalignment_deg=P.imu_misalignment_deg, rate_hz=P.imu_hz, seed=self.seed)
-        self._events = sorted(self.walker.events)
-        # Frame timing, fixed up front (so trajectory_tum needs no rendering).
-        times = self.frame_times()
-        trng = np.random.default_rng([self.seed, 5151])
-        jit = trng.normal(0.0, P.stamp_jitter_ms * 1e-3, len(times)) if P.stamp_jitter_ms > 0 else np.zeros(len(times))
-        drop = trng.random(len(times)) < P.frame_drop_prob
-        drop[:1] = False
-        #: (seq, true time s, reported stamp ns) of the frames delivered.
-        self.schedule = [(k, t, int(EPOCH_NS + round((t + jit[k]) * 1e9))) for k, t in enumerate(times) if not drop[k]]
 
     # -- helpers ------------------------------------------------------------------------------
 
@@ -334,6 +339,7 @@ class Simulator:
             if name not in ("left", "right"):
                 raise ConfigError(f"sim side_cameras: expected 'left'/'right', got {name!r}")
         P = self.params
+        self._reset_noise()
         t_prev = -1.0 / P.fps
         event_i = 0
         walker = self.walker

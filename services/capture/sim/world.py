@@ -361,19 +361,6 @@ class Box(Primitive):
             cs, sn = np.float32(math.cos(math.radians(self.yaw_deg))), np.float32(math.sin(math.radians(self.yaw_deg)))
             qx, qy = cs * qx + sn * qy, -sn * qx + cs * qy
         hx, hy, hz = (np.float32(s / 2) for s in self.size_m)
-        face = self.__dict__.get("_face_hint")
-        if face is not None and cs is None:
-            # One visible face (set by the renderer from the camera position): constant normal.
-            i, sign = face
-            one = np.ones_like(qx)
-            zero = np.zeros_like(qx)
-            n = [zero, zero, zero]
-            n[i] = one * np.float32(sign)
-            if i == 0:
-                return n[0], n[1], n[2], qy + hy, qz + hz
-            if i == 1:
-                return n[0], n[1], n[2], qx + hx, qz + hz
-            return n[0], n[1], n[2], qx + hx, qy + hy
         rx, ry, rz = np.abs(qx) / hx, np.abs(qy) / hy, np.abs(qz) / hz
         on_x = (rx >= ry) & (rx >= rz)
         on_y = ~on_x & (ry >= rz)
@@ -390,6 +377,63 @@ class Box(Primitive):
         u = np.where(on_x, qy + hy, qx + hx)
         v = np.where(on_z, qy + hy, qz + hz)
         return nx, ny, nz, u, v
+
+
+@dataclass(eq=False)
+class Quad(Primitive):
+    """One-sided axis-aligned rectangle (a wall, ceiling or floor face seen from one side only):
+    centre ``center_m``, extents ``size_m`` (the extent along the normal axis is ignored) and
+    ``normal`` one of (+-1, 0, 0), (0, +-1, 0), (0, 0, +-1). Cheaper than a box: one face."""
+
+    center_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    size_m: tuple[float, float, float] = (0.0, 1.0, 1.0)
+    normal: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    material: str = "wall_noise"
+    tag: str = "wall"
+
+    @property
+    def axis(self) -> int:
+        return int(np.argmax(np.abs(self.normal)))
+
+    @property
+    def sign(self) -> float:
+        return float(np.sign(self.normal[self.axis]))
+
+    def aabb(self):
+        c = np.asarray(self.center_m, float)
+        h = np.asarray(self.size_m, float) / 2
+        h[self.axis] = 0.0
+        return c - h, c + h
+
+    def facing(self, origin) -> bool:
+        i = self.axis
+        return (origin[i] - self.center_m[i]) * self.sign > 0
+
+    def intersect(self, origin, dx, dy, dz, inv=None):
+        i = self.axis
+        dirs = (dx, dy, dz)
+        if not self.facing(origin):
+            return np.full(dx.shape, np.inf, np.float32)
+        j, k = [a for a in range(3) if a != i]
+        c = self.center_m
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv_i = inv[i] if inv is not None else np.float32(1.0) / dirs[i]
+            t = np.float32(c[i] - origin[i]) * inv_i
+            qj = np.abs(np.float32(origin[j] - c[j]) + t * dirs[j])
+            qk = np.abs(np.float32(origin[k] - c[k]) + t * dirs[k])
+            miss = ~((qj <= np.float32(self.size_m[j] / 2)) & (qk <= np.float32(self.size_m[k] / 2)) & (t > NEAR_M))
+        t[miss] = np.inf
+        return t
+
+    def surface(self, px, py, pz):
+        i = self.axis
+        q = (px, py, pz)
+        ua, va = {0: (1, 2), 1: (0, 2), 2: (0, 1)}[i]
+        c, h = self.center_m, self.size_m
+        zero = np.zeros_like(px)
+        n = [zero, zero, zero]
+        n[i] = np.full_like(px, self.sign)
+        return n[0], n[1], n[2], q[ua] - np.float32(c[ua] - h[ua] / 2), q[va] - np.float32(c[va] - h[va] / 2)
 
 
 @dataclass(eq=False)
@@ -609,7 +653,8 @@ def add_corridor(world: World, length_m: float, width_m: float = 2.0, height_m: 
                  segment_m: float = 4.0, y0_m: float = -2.0, x_center_m: float = 0.0,
                  ceiling: bool = True, rng: np.random.Generator | None = None,
                  blank_frac: float = 0.0) -> None:
-    """Straight corridor along +y from ``y0_m`` to ``y0_m + length_m``, floor z = 0.
+    """Straight corridor along +y from ``y0_m`` to ``y0_m + length_m``, floor z = 0, walls and
+    ceiling as inward-facing quads.
 
     Walls are laid in ``segment_m`` pieces whose material is drawn from ``wall_material`` (a
     list) or blank with probability ``blank_frac``; neighbouring pieces of the same material are
@@ -617,10 +662,9 @@ def add_corridor(world: World, length_m: float, width_m: float = 2.0, height_m: 
     """
     world.add(Plane(z_m=0.0, material=floor_material, obj="floor", tag="floor"))
     half = width_m / 2
-    thick = 0.2
     n = max(1, int(math.ceil(length_m / segment_m)))
     mats = [wall_material] if isinstance(wall_material, str) else list(wall_material)
-    for side, x in (("L", x_center_m - half - thick / 2), ("R", x_center_m + half + thick / 2)):
+    for side, x, nx in (("L", x_center_m - half, 1.0), ("R", x_center_m + half, -1.0)):
         pieces: list[list] = []
         for i in range(n):
             ya = y0_m + i * segment_m
@@ -634,12 +678,12 @@ def add_corridor(world: World, length_m: float, width_m: float = 2.0, height_m: 
             else:
                 pieces.append([ya, yb, m])
         for ya, yb, m in pieces:
-            world.add(Box(center_m=(x, (ya + yb) / 2, height_m / 2), size_m=(thick, yb - ya, height_m),
-                          material=m, obj=f"wall{side}", tag="wall"))
+            world.add(Quad(center_m=(x, (ya + yb) / 2, height_m / 2), size_m=(0.0, yb - ya, height_m),
+                           normal=(nx, 0.0, 0.0), material=m, obj=f"wall{side}", tag="wall"))
     if ceiling:
-        world.add(Box(center_m=(x_center_m, y0_m + length_m / 2, height_m + 0.05),
-                      size_m=(width_m + 2 * thick, length_m, 0.1), material="ceiling", obj="ceiling", tag="ceiling"))
-    # End walls.
-    for y in (y0_m - 0.1, y0_m + length_m + 0.1):
-        world.add(Box(center_m=(x_center_m, y, height_m / 2), size_m=(width_m + 2 * thick, 0.2, height_m),
-                      material=wall_material if isinstance(wall_material, str) else mats[0], obj="wallEnd", tag="wall"))
+        world.add(Quad(center_m=(x_center_m, y0_m + length_m / 2, height_m), size_m=(width_m, length_m, 0.0),
+                       normal=(0.0, 0.0, -1.0), material="ceiling", obj="ceiling", tag="ceiling"))
+    end_mat = wall_material if isinstance(wall_material, str) else mats[0]
+    for y, ny in ((y0_m, 1.0), (y0_m + length_m, -1.0)):
+        world.add(Quad(center_m=(x_center_m, y, height_m / 2), size_m=(width_m, 0.0, height_m), normal=(0.0, ny, 0.0),
+                       material=end_mat, obj="wallEnd", tag="wall"))

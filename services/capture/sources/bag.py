@@ -45,12 +45,12 @@ class BagSource(Source):
     name = "bag"
 
     def __init__(self, path: str | Path, realtime: bool = True, loop: bool = False,
-                 stop: threading.Event | None = None):
+                 stop: threading.Event | None = None, speed: float = 1.0):
         self.path = Path(path)
         self.realtime = realtime
         self.loop = loop
         self.stop = stop or threading.Event()
-        self.pacer = Pacer(realtime, self.stop)
+        self.pacer = Pacer(realtime, self.stop, speed)
         self.stamps = StampMapper()
         self.rs = None
         self._device = None

@@ -133,8 +133,9 @@ class Source:
 class Pacer:
     """Sleeps so that frames go out at their recorded pace (``realtime``) or as fast as possible."""
 
-    def __init__(self, realtime: bool, stop: threading.Event | None = None):
-        self.realtime = realtime
+    def __init__(self, realtime: bool, stop: threading.Event | None = None, speed: float = 1.0):
+        self.realtime = realtime and speed > 0
+        self.speed = speed if speed > 0 else 1.0
         self.stop = stop or threading.Event()
         self._t0_wall: float | None = None
         self._t0_stamp: int | None = None
@@ -149,7 +150,7 @@ class Pacer:
         if self._t0_wall is None or self._t0_stamp is None or stamp_ns < self._t0_stamp:
             self._t0_wall, self._t0_stamp = now, stamp_ns
             return
-        delay = self._t0_wall + (stamp_ns - self._t0_stamp) / 1e9 - now
+        delay = self._t0_wall + (stamp_ns - self._t0_stamp) / 1e9 / self.speed - now
         if delay > 0:
             self.stop.wait(delay)
 

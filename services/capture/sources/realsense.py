@@ -15,8 +15,6 @@ from __future__ import annotations
 import logging
 import threading
 
-import numpy as np
-
 from services.capture.sources.base import Frame, FrameError, Intrinsics, Source
 from services.capture.sources.imu import ImuPairer
 from services.capture.sources.rs_common import color_to_bgr, depth_to_array, imu_rotation, import_rs, intrinsics_of

@@ -37,14 +37,14 @@ class SimSource(Source):
 
     def __init__(self, scenario: str, seed: int = 0, duration_s: float = 60.0, realtime: bool = True,
                  loop: bool = False, stop: threading.Event | None = None,
-                 render_sides: tuple[str, ...] = SIDE_CAMERAS):
+                 render_sides: tuple[str, ...] = SIDE_CAMERAS, speed: float = 1.0):
         self.scenario, self.seed, self.duration_s = scenario, seed, duration_s
         # Side images are rendered for these cameras (cost CPU even while disabled: the simulator
         # fixes its cameras at start), and published only while enabled.
         self.render_sides = tuple(render_sides)
         self.loop = loop
         self.stop = stop or threading.Event()
-        self.pacer = Pacer(realtime, self.stop)
+        self.pacer = Pacer(realtime, self.stop, speed)
         self._sim = None
         self._frames = None
         self.intrinsics: dict[str, Intrinsics] = {}

@@ -1,0 +1,185 @@
+"""Odometry benchmark: every method and the automatic choice on simulated walks, and the real
+slambook2 frames pair by pair.
+
+    .venv/bin/python bench/odometry.py [--seeds 0,1,2,3,4] [--jobs 2] [--quick]
+
+Walks (one per scenario, seed = the list's seed in order): corridor, street, crowd, turns, stops,
+each rendered once in-process by ``services.capture.sim.Simulator`` and fed to all methods in the
+same pass. Parameters were tuned on seeds 100 and up; the default report uses seeds 0-4, which
+were not looked at while tuning. Writes ``results/odometry.json`` (and the effective config next
+to it). Timings are per frame of the odometry alone (not the simulator's rendering), on a shared
+machine: read them as indicative.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from services.odometry.config import METHODS, OdometryConfig  # noqa: E402
+from services.odometry.evaluate import SUMMARY_COLUMNS, metrics, run, table  # noqa: E402
+
+#: (scenario, duration_s): just over 50 m of walking each (51 m at the sim's 1.1 m/s), except
+#: "stops", whose route is short walks between long stands (its point is standing still: 80 s,
+#: ~14 m); longer would not fit the time a bench run may take on a shared 2-core machine.
+WALKS = [("stops", 80.0), ("corridor", 48.0), ("street", 52.0), ("crowd", 48.0), ("turns", 48.0)]
+QUICK_DURATION_S = 15.0
+
+
+def horizontal_final_error(est, gt) -> float:
+    """Final horizontal error with the start aligned, horizontal = perpendicular to the truth's gravity."""
+    from services.odometry import pose as se3
+
+    A = gt[0] @ se3.inv(est[0])
+    e = (A @ est[-1])[:3, 3] - gt[-1][:3, 3]
+    up = np.array([0.0, 0.0, 1.0])  # the simulator's world is z up
+    return float(np.linalg.norm(e - up * (e @ up)))
+
+
+def one_walk(job: tuple[str, int, float]) -> dict:
+    from services.odometry.fusion import Odometer
+    from services.odometry.inputs import SimulatedWalk
+
+    scenario, seed, duration = job
+    t0 = time.time()
+    src = SimulatedWalk(scenario, seed, duration)
+    cfg = OdometryConfig()
+    odos = {m: Odometer(src.intrinsics, cfg, m) for m in METHODS}
+    poses = {m: [] for m in METHODS}
+    ms = {m: [] for m in METHODS}
+    last = {}
+    crashed: dict[str, str] = {}
+    stamps, gts, dist = [], [], 0.0
+    for f in src.frames():
+        stamps.append(f.stamp_ns * 1e-9)
+        gts.append(f.truth)
+        dist = f.truth_distance_m or 0.0
+        for m in METHODS:
+            if m in crashed:
+                poses[m].append(poses[m][-1] if poses[m] else np.eye(4))
+                continue
+            try:
+                e = odos[m].process(f.color_bgr, f.depth_m, f.stamp_ns, f.imu)
+            except Exception as exc:  # a crash is a result of the benchmark: recorded, not hidden
+                crashed[m] = f"frame {f.seq}: {type(exc).__name__}: {exc}"
+                poses[m].append(poses[m][-1] if poses[m] else np.eye(4))
+                continue
+            poses[m].append(e.T_w_c)
+            ms[m].append(e.ms)
+            last[m] = e
+    rows = []
+    for m in METHODS:
+        r = {"walk": f"{scenario}:{seed}", "method": m, "frames": len(stamps), "gt_distance_m": dist}
+        if m in crashed:
+            r["crashed"] = crashed[m]
+        r.update(metrics(stamps, poses[m], stamps, gts))
+        r.pop("pairs", None)
+        est_d = last[m].distance_m if m in last else 0.0
+        r["distance_m"] = est_d
+        r["distance_error_pct"] = 100.0 * abs(est_d - dist) / dist if dist > 0 else None
+        r["drift_pct"] = 100.0 * r["final_error_m"] / dist if dist > 0 else None
+        r["drift_2d_pct"] = 100.0 * horizontal_final_error(poses[m], gts) / dist if dist > 0 else None
+        t = np.asarray(ms[m][1:] or [0.0])
+        r["ms_per_frame_median"] = float(np.median(t))
+        r["ms_per_frame_p99"] = float(np.percentile(t, 99))
+        r["fps"] = float(1000.0 / max(float(np.mean(t)), 1e-6))
+        r["methods_chosen"] = dict(odos[m].chosen)
+        r["invalid_frames"] = odos[m].invalid
+        rows.append(r)
+    print(f"  {scenario}:{seed} {len(stamps)} frames, {dist:.1f} m, {time.time() - t0:.0f} s", flush=True)
+    return {"walk": f"{scenario}:{seed}", "rows": rows}
+
+
+def slambook() -> dict:
+    from services.odometry.inputs import TumFolder
+
+    folder = Path(__import__("os").environ.get("WAYGUIDE_SHARED_DIR", REPO.parent / "shared")) / "data/rgbd/slambook2-ch5"
+    out = {}
+    for m in ("auto", "flow"):
+        res = run(TumFolder(folder), OdometryConfig(), m)
+        out[m] = {k: res["summary"][k] for k in ("pairs", "rpe_trans_m", "rpe_rot_deg", "rpe_trans_max_m",
+                                                   "rpe_rot_max_deg", "ate_m", "ms_per_frame_median")}
+    return out
+
+
+WALK_COLUMNS = [("walk", "walk", ""), ("method", "method", ""), ("gt_distance_m", "dist_m", ".1f"),
+                ("ate_m", "ate_m", ".3f"), ("rpe_trans_m", "rpe_m", ".4f"), ("rpe_rot_deg", "rpe_deg", ".3f"),
+                ("drift_pct", "drift_%", ".2f"), ("drift_2d_pct", "drift2d_%", ".2f"),
+                ("distance_error_pct", "dist_err_%", ".2f"), ("ms_per_frame_median", "ms_med", ".1f"),
+                ("ms_per_frame_p99", "ms_p99", ".1f"), ("invalid_frames", "invalid", "d")]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", default="0,1,2,3,4", help="one seed per walk, in the order of the walks")
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--quick", action="store_true", help=f"{QUICK_DURATION_S:.0f} s walks (for tuning)")
+    p.add_argument("--walks", default=",".join(w for w, _ in WALKS))
+    p.add_argument("--out", default=str(REPO / "results" / "odometry.json"))
+    args = p.parse_args(argv)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    chosen = [w for w in WALKS if w[0] in args.walks.split(",")]
+    jobs = [(name, seeds[i % len(seeds)], QUICK_DURATION_S if args.quick else dur) for i, (name, dur) in enumerate(chosen)]
+    print(f"odometry bench: {len(jobs)} walks {[f'{a}:{b}' for a, b, _ in jobs]}, methods {list(METHODS)}", flush=True)
+    t0 = time.time()
+    if args.jobs > 1:
+        with mp.get_context("spawn").Pool(args.jobs) as pool:
+            walks = pool.map(one_walk, jobs)
+    else:
+        walks = [one_walk(j) for j in jobs]
+    rows = [r for w in walks for r in w["rows"]]
+    for m in METHODS:
+        print(f"\n== {m} ==")
+        print(table([r for r in rows if r["method"] == m], WALK_COLUMNS))
+    auto = [r for r in rows if r["method"] == "auto"]
+    print("\nauto, methods chosen per walk:")
+    for r in auto:
+        print(f"  {r['walk']}: {r['methods_chosen']}")
+    summary = {}
+    for m in METHODS:
+        rs = [r for r in rows if r["method"] == m]
+        summary[m] = {
+            "distance_error_pct_max": max(r["distance_error_pct"] for r in rs),
+            "drift_pct_max": max(r["drift_pct"] for r in rs),
+            "drift_2d_pct_max": max(r["drift_2d_pct"] for r in rs),
+            "ms_per_frame_median": float(np.median([r["ms_per_frame_median"] for r in rs])),
+            "ms_per_frame_p99_max": max(r["ms_per_frame_p99"] for r in rs),
+            "crashed": [r["walk"] for r in rs if "crashed" in r],
+        }
+    print("\nsummary (max over walks):")
+    print(table([{"method": m, **v} for m, v in summary.items()],
+                [("method", "method", ""), ("distance_error_pct_max", "dist_err_%", ".2f"),
+                 ("drift_pct_max", "drift_%", ".2f"), ("drift_2d_pct_max", "drift2d_%", ".2f"),
+                 ("ms_per_frame_median", "ms_med", ".1f"), ("ms_per_frame_p99_max", "ms_p99", ".1f")]))
+    sb = slambook()
+    print("\nslambook2-ch5 (real Kinect-style frames, 0.2-0.7 m / up to 25 deg apart), RPE per consecutive pair:")
+    print(table([{"pair": p_["pair"], "auto_m": p_["trans_m"], "auto_deg": p_["rot_deg"],
+                  "flow_m": q["trans_m"], "flow_deg": q["rot_deg"]}
+                 for p_, q in zip(sb["auto"]["pairs"], sb["flow"]["pairs"])],
+                [("pair", "pair", ""), ("auto_m", "auto_m", ".4f"), ("auto_deg", "auto_deg", ".3f"),
+                 ("flow_m", "flow_m", ".4f"), ("flow_deg", "flow_deg", ".3f")]))
+    result = {"seeds": seeds, "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
+              "walks": rows, "summary": summary, "slambook2": sb, "wall_s": time.time() - t0,
+              "note": "ms per frame measured on a shared 2-core machine with other jobs running: indicative"}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2, default=float) + "\n")
+    from wayguide.config import effective_path_for, write_effective
+
+    write_effective(effective_path_for(out), {"odometry": OdometryConfig()})
+    print(f"\nwrote {out} ({time.time() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
