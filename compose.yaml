@@ -25,7 +25,8 @@
 #                       router configs (/certs/router-<role>.json5: closed bus, mutual TLS + ACL);
 #                       /zenoh/router-open-<role>.json5: open bus, plain tcp, no certificates
 #   WG_CONFIG_FILE      the wayguide TOML file (./docker/wayguide.toml)
-#   WG_CAPTURE_COMMAND  what capture runs (capture); e.g. "replay /recordings/walk.mcap"
+#   WG_CAPTURE_COMMAND  what capture runs ("capture": the RealSense); e.g. a recording, kept up
+#                       after its end: "capture --source replay --file /recordings/walk.mcap --hold"
 #   WG_RECORDINGS       host directory mounted at /recordings (./out/recordings)
 #   WG_LOG_LEVEL        INFO
 

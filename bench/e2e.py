@@ -242,7 +242,7 @@ def compose_cmd() -> list[str]:
     raise SystemExit("e2e: no compose command (docker compose / docker-compose)")
 
 
-def run_compose(trials: int, keep: bool) -> list[dict]:
+def run_compose(trials: int, keep: bool, compress: bool = True) -> list[dict]:
     from wayguide.certs import make_device_certs
 
     image = subprocess.run(["bash", str(REPO / "docker" / "build.sh")], cwd=REPO, capture_output=True, text=True,
@@ -271,7 +271,10 @@ def run_compose(trials: int, keep: bool) -> list[dict]:
         run = subprocess.run(
             ["docker", "run", "--rm", "--network", f"container:{pod_id}", "-v", f"{REPO / 'bench'}:/bench:ro",
              "-e", f"WAYGUIDE_BUS_DEVICE={DEVICE}", "-e", "WAYGUIDE_BUS_MODE=client",
-             "-e", "WAYGUIDE_BUS_CONNECT=tcp/127.0.0.1:7447", "--entrypoint", "python", image,
+             "-e", "WAYGUIDE_BUS_CONNECT=tcp/127.0.0.1:7447",
+             # as capture in compose.yaml: depth as PNG on the link (the compression is in the latency)
+             "-e", f"WAYGUIDE_BUS_COMPRESS_IMAGES={'true' if compress else 'false'}",
+             "--entrypoint", "python", image,
              "/bench/e2e.py", "--mode", "driver", "--trials", str(trials)],
             capture_output=True, text=True, timeout=600)
         sys.stderr.write(run.stderr[-4000:])
@@ -308,17 +311,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mode", choices=["host", "compose", "both"], default="host")
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--keep", action="store_true", help="leave the compose stack up")
+    p.add_argument("--compress", action=argparse.BooleanOptionalAction, default=True,
+                   help="compose mode: frames PNG-compressed on the link, as capture sends them (default on)")
     p.add_argument("--out", default=str(REPO / "results" / "e2e.json"))
     args = p.parse_args(argv)
     rows = []
     if args.mode in ("host", "both"):
         rows.append(summarize("one host (loopback)", run_host(args.trials)))
     if args.mode in ("compose", "both"):
-        rows.append(summarize("compose headset<->belt-pack (mTLS)", run_compose(args.trials, args.keep)))
-    print(f"{'mode':38s} {'warned':>8s} {'median ms':>10s} {'p99 ms':>8s} {'max ms':>8s} {'earcon med':>10s}  target")
+        label = f"compose headset<->belt-pack (mTLS{', PNG depth' if args.compress else ', raw depth'})"
+        rows.append(summarize(label, run_compose(args.trials, args.keep, args.compress)))
+    print(f"{'mode':48s} {'warned':>8s} {'median ms':>10s} {'p99 ms':>8s} {'max ms':>8s} {'earcon med':>10s}  target")
     for r in rows:
         ear = "-" if r["earcon_median_ms"] is None else f"{r['earcon_median_ms']:.1f}"
-        print(f"{r['mode']:38s} {r['warned']:>3d}/{r['trials']:<4d} {r['median_ms']:10.1f} {r['p99_ms']:8.1f} "
+        print(f"{r['mode']:48s} {r['warned']:>3d}/{r['trials']:<4d} {r['median_ms']:10.1f} {r['p99_ms']:8.1f} "
               f"{r['max_ms']:8.1f} {ear:>10s}  {'met' if r['meets_target'] else 'NOT met'}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -50,6 +50,9 @@ def one_walk(job: tuple[str, int, float]) -> dict:
     from services.odometry.fusion import Odometer
     from services.odometry.inputs import SimulatedWalk
 
+    import cv2
+
+    cv2.setNumThreads(1)  # the target is "one core": OpenCV's own threads would blur that
     scenario, seed, duration = job
     t0 = time.time()
     src = SimulatedWalk(scenario, seed, duration)

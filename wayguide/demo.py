@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     bus.watch_alive(lambda s, a: alive.add(s) if a else alive.discard(s))
 
     service_args = {
-        "voice": ["voice", "--out-dir", str(out_dir / "voice")] + ([] if args.speakers else ["--backend-output", "file"]),
+        "voice": ["voice", "--output-dir", str(out_dir / "voice"), "--output", "auto" if args.speakers else "wav"],
         "odometry": ["odometry"],
         "obstacles": ["obstacles"],
         "crossroad": ["crossroad", *crossroad_extra],

@@ -7,6 +7,15 @@ camera; a heartbeat with counters; the liveliness token ``capture``. A corrupt f
 counted and reported (log + ``camera/state.last_error``), never fatal; a malformed control message
 is logged and counted. SIGTERM/SIGINT stop the devices and flush.
 
+    wayguide capture --source realsense [--serial N] [--left 0 --right 2]     # the headset
+    wayguide capture --source bag --file walk.db3 [--no-realtime] [--loop]    # RealSense recording
+    wayguide capture --source sim --scenario crossing --seed 3 [--no-realtime]
+    wayguide capture --source replay --file walk.mcap [--speed 2] [--loop]     # our MCAP, byte for byte
+    wayguide capture --source webcam --file 0                                  # colour-only front
+
+A file source ends the process at the end of the file (exit 0) unless ``--loop`` or ``--hold``;
+a file that cannot be opened is one error line and exit 1; a live device is reopened with backoff.
+
 :class:`CaptureService` holds the logic and is driven with a FakeBus in unit tests; :func:`main`
 only parses flags and wires the real bus.
 """
@@ -19,6 +28,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from schemas.images import color_msg, depth_msg
 from schemas.messages import CameraControl, CameraInfo, CameraState, ImuBatch, SimTruth
@@ -108,6 +118,8 @@ class CaptureService:
         self._imu_missing_logged = False
         self._error_counts: dict[str, int] = {}
         self._replay_errors_seen = 0
+        #: The source's own counters (late frames skipped...), merged into the heartbeat.
+        self.source_stats: Callable[[], dict[str, int]] | None = None
         self.heartbeat = Heartbeat(bus, SERVICE, self.counter_snapshot)
         self._handles: list = []
 
@@ -136,6 +148,8 @@ class CaptureService:
             for name, cam in self.cameras.items():
                 out[f"{name}_sent"] = cam.sent
                 out[f"{name}_dropped"] = cam.dropped
+        if self.source_stats is not None:
+            out.update({f"source_{k}": int(v) for k, v in self.source_stats().items()})
         return out
 
     def count(self, name: str, n: int = 1) -> None:
@@ -356,15 +370,20 @@ class CaptureService:
             try:
                 frame = source.read()
                 failures = 0
-            except Exception as exc:  # a bad read is one dropped frame, never a crash
+            except DeviceError as exc:
+                if not isinstance(exc, FrameError):
+                    raise  # a file that cannot be opened or read (devices are reopened by the Reopener)
                 failures += 1
                 self.count("frames_dropped")
-                if isinstance(exc, FrameError):
-                    self.count("frames_corrupt")
-                    self.report_error("front", "read", str(exc))
-                else:
-                    self.report_error("front", "exception", f"{type(exc).__name__}: {exc}")
-                    log.debug("device read exception", exc_info=True)
+                self.count("frames_corrupt")
+                self.report_error("front", "read", str(exc))
+                self.stop.wait(min(FAILURE_BACKOFF_S * failures, MAX_FAILURE_WAIT_S))
+                continue
+            except Exception as exc:  # an unexpected read failure is one dropped frame, never a crash
+                failures += 1
+                self.count("frames_dropped")
+                self.report_error("front", "exception", f"{type(exc).__name__}: {exc}")
+                log.debug("device read exception", exc_info=True)
                 if failures >= REOPEN_AFTER_FAILURES:
                     log.error("front camera: %d bad reads in a row; reopening %s", failures, source.name)
                     source.close()
@@ -574,6 +593,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             source, label = build_source(cfg, stop.event)
         service = CaptureService(bus, cfg, stop.event, label)
+        service.source_stats = getattr(source, "stats", None)
         if source is not None:
             for cam in getattr(source, "side_cameras", ()):
                 service.side_available[cam] = label

@@ -3,22 +3,24 @@
 ``decide(inputs)`` gives one of NO_ROAD, UNKNOWN, WAIT, CROSS with its reason, in this order of
 checks (the first that applies wins):
 
-1. no road in view -> NO_ROAD;
-2. the detector is down, a needed camera is down or its data are stale, the side camera is not
+1. the detector is down or the front camera's data are stale -> UNKNOWN;
+2. no road in view -> NO_ROAD;
+3. a needed side camera is down or its data are stale, the side camera is not
    the one traffic comes from, traffic comes both ways (one side camera can not watch both),
-   tracks are unstable, or the camera can not see far enough -> UNKNOWN ("I cannot judge");
-   the sight needed is ``speed_limit * speeding_factor * (crossing time + reaction margin) +
-   safety margin``; the sight available is the detector's reliable range for a car (measured
-   size profile and the camera's pixel size), cut short by a nearer vehicle that hides the lanes
-   behind it;
-3. a traffic light read with confidence as red -> WAIT (the light has priority);
-4. any approaching vehicle whose time to the safety margin, lower bound, is not later than
+   or tracks are unstable -> UNKNOWN ("I cannot judge");
+4. a traffic light read with confidence as red -> WAIT (the light has priority);
+5. any approaching vehicle whose time to the safety margin, lower bound, is not later than
    crossing time + reaction margin; a vehicle whose speed is not measured yet; a vehicle just
    lost from view close by (until all of its longest plausible length has passed); a vehicle
-   the front camera sees on the crossing itself -> WAIT, naming it;
-5. the side camera has watched for less than ``min_watch_s`` or the road has been clear for less
+   the front camera sees on the crossing itself -> WAIT, naming it (a WAIT is also right when
+   we could not judge the rest of the road);
+   then, the camera can not see far enough -> UNKNOWN: the sight needed is ``speed_limit *
+   speeding_factor * (crossing time + reaction margin) + safety margin``; the sight available
+   is the detector's reliable range for a car (measured size profile and the camera's pixel
+   size), cut short by a nearer vehicle that hides other lanes behind it;
+6. the side camera has watched for less than ``min_watch_s`` or the road has been clear for less
    than ``min_clear_s`` -> WAIT ("watching the road");
-6. otherwise CROSS, with how long the road is clear for.
+7. otherwise CROSS, with how long the road is clear for.
 
 A green light never overrides a vehicle; with ``trust_green_light`` it can stand in for the
 sight distance (signalised crossing) when no vehicle approaches.
@@ -137,14 +139,14 @@ def decide(inp: DecisionInputs, cfg: DecisionConfig) -> Decision:
         return Decision(decision, reason, ct, need, sight, side=inp.road.wanted_camera, **kw)
 
     now = inp.now_s
-    if not inp.road.road_in_view:
-        return out("NO_ROAD", "no road in view")
-    # -- can we judge at all? -------------------------------------------------------------------
+    # -- can we judge at all? (a dead front camera can not say "no road" either) ------------------
     if not inp.detector_ok:
         return out("UNKNOWN", f"the vehicle detector is down ({inp.detector_error or 'no output'})")
     if inp.front_last_frame_s is None or now - inp.front_last_frame_s > cfg.stale_s:
         age = "no frame" if inp.front_last_frame_s is None else f"{now - inp.front_last_frame_s:.1f} s old"
         return out("UNKNOWN", f"front camera data stale ({age})")
+    if not inp.road.road_in_view:
+        return out("NO_ROAD", "no road in view")
     wanted = inp.road.wanted_camera
     if inp.side_camera_enabled != wanted:
         return out("UNKNOWN", f"the {wanted} camera is not running yet")

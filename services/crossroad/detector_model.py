@@ -51,6 +51,9 @@ MATCH_IOU = 0.5
 RELIABLE_RECALL = 0.9
 #: Assumed frame-to-frame correlation of misses of one vehicle (Gaussian copula, 0..1).
 MISS_CORRELATION = 0.6
+#: Classes that use the bicycle curve, and the height of the smallest of them with its rider.
+TWO_WHEELERS = ("bicycle", "motorcycle")
+TWO_WHEELER_HEIGHT_M = 1.6
 #: A vehicle less visible than this (occluded by a nearer one) is missed.
 MIN_VISIBLE_FRACTION = 0.5
 #: A vehicle cut by the image edge is still found (COCO is full of truncated cars) when this
@@ -126,6 +129,25 @@ def reliable_range_m(profile: SizeProfile, fy_px: float, image_w: int, image_h: 
     return fy_px * object_height_m / h_native
 
 
+def models_for(profile: dict, image_w: int, image_h: int, tiled: bool, rng, tile_band=None) -> "DetectorModel":
+    """The detector model of one camera with the car and two-wheeler curves of ``profile``."""
+    mode = "tiled" if tiled else "letterbox"
+    return DetectorModel(size_profile(profile, mode, "car"), image_w, image_h, tiled, rng, tile_band=tile_band,
+                         letterbox_profile=size_profile(profile, "letterbox", "car"),
+                         two_wheeler=(size_profile(profile, mode, "bicycle"),
+                                      size_profile(profile, "letterbox", "bicycle")))
+
+
+def reliable_range_all_m(profile: dict, fy_px: float, image_w: int, image_h: int, tiled: bool,
+                         car_height_m: float, model_size: int = 416) -> tuple[float, str]:
+    """The shortest reliable range over cars and two-wheelers, and which one limits it."""
+    mode = "tiled" if tiled else "letterbox"
+    car = reliable_range_m(size_profile(profile, mode, "car"), fy_px, image_w, image_h, tiled, car_height_m, model_size)
+    two = reliable_range_m(size_profile(profile, mode, "bicycle"), fy_px, image_w, image_h, tiled,
+                           TWO_WHEELER_HEIGHT_M, model_size)
+    return (car, "car") if car <= two else (two, "two-wheeler")
+
+
 @dataclass
 class TrueBox:
     """A vehicle as the camera sees it: box in px, class, and the visible share of the box."""
@@ -143,11 +165,15 @@ class DetectorModel:
     def __init__(self, profile: SizeProfile, image_w: int, image_h: int, tiled: bool = False,
                  rng: np.random.Generator | None = None, correlation: float = MISS_CORRELATION,
                  model_size: int = 416, tile_band: tuple[float, float] | None = None,
-                 letterbox_profile: SizeProfile | None = None) -> None:
-        """``profile`` is the mode's measured profile; with a ``tile_band`` (tiled mode), boxes
-        outside the band are seen only by the whole-frame pass (``letterbox_profile``)."""
+                 letterbox_profile: SizeProfile | None = None,
+                 two_wheeler: tuple[SizeProfile, SizeProfile] | None = None) -> None:
+        """``profile`` is the mode's measured car profile; with a ``tile_band`` (tiled mode), boxes
+        outside the band are seen only by the whole-frame pass (``letterbox_profile``).
+        ``two_wheeler``: (mode profile, letterbox profile) measured on the bicycle, used for
+        bicycles and motorcycles (YOLOX-Nano needs them much bigger than cars)."""
         self.p = profile
         self.p_frame = letterbox_profile or profile
+        self.p2 = two_wheeler
         self.w, self.h = image_w, image_h
         self.tiled = tiled
         self.scale = input_scale(image_w, image_h, tiled, model_size)
@@ -180,10 +206,13 @@ class DetectorModel:
                 continue
             if t.in_image_fraction < MIN_IN_IMAGE_FRACTION and bw < MIN_TRUNCATED_WIDTH_FRACTION * self.w:
                 continue
-            prof, scale = self.p, self.scale
+            p_mode, p_frame = self.p, self.p_frame
+            if self.p2 is not None and t.class_name in TWO_WHEELERS:
+                p_mode, p_frame = self.p2
+            prof, scale = p_mode, self.scale
             cy_rel = (y1 + y2) / 2 / self.h
             if self.tiled and self.tile_band is not None and not (self.tile_band[0] <= cy_rel <= self.tile_band[1]):
-                prof, scale = self.p_frame, self.frame_scale
+                prof, scale = p_frame, self.frame_scale
             h_in = bh * scale
             if not self._detected(t.object_id, prof.recall_at(h_in)):
                 continue

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from services.crossroad.config import CrossroadConfig
-from services.crossroad.detector_model import DetectorModel, load_profile, size_profile
+from services.crossroad.detector_model import load_profile, models_for
 from services.crossroad.pipeline import CrossroadPipeline
 from services.crossroad.ranging import Intrinsics
 from services.crossroad.scenarios import cameras, make_scenario, true_boxes
@@ -84,14 +84,10 @@ def run_scenario(seed: int, profile: dict, setup: dict, base: CrossroadConfig | 
     pipe = CrossroadPipeline(cfg, profile, {"front": FRONT_INTR, "left": side_intr, "right": side_intr})
     cams = cameras(FRONT_INTR, side_intr, side_tiled=cfg.tiling)
     rng = np.random.default_rng([seed, 11])
-    lb = size_profile(profile, "letterbox", "car")
-    side_prof = size_profile(profile, "tiled" if cfg.tiling else "letterbox", "car")
     models = {
-        "front": DetectorModel(lb, FRONT_INTR.width, FRONT_INTR.height, False, rng),
-        "left": DetectorModel(side_prof, side_intr.width, side_intr.height, cfg.tiling, rng,
-                              tile_band=cfg.tile_band(), letterbox_profile=lb),
-        "right": DetectorModel(side_prof, side_intr.width, side_intr.height, cfg.tiling, rng,
-                               tile_band=cfg.tile_band(), letterbox_profile=lb),
+        "front": models_for(profile, FRONT_INTR.width, FRONT_INTR.height, False, rng),
+        "left": models_for(profile, side_intr.width, side_intr.height, cfg.tiling, rng, cfg.tile_band()),
+        "right": models_for(profile, side_intr.width, side_intr.height, cfg.tiling, rng, cfg.tile_band()),
     }
     ct = cfg.decision().crossing_time_s()
     need_safe = ct + cfg.reaction_margin_s + GAP_SLACK_S

@@ -23,7 +23,7 @@ from schemas.images import color_array, depth_m
 from schemas.messages import (CameraControl, CameraInfo, ColorImage, CrossingState, Detection, DepthImage,
                               Odometry, Obstacles, SimTruth, Track, VehicleDetections, VehicleTracks)
 from services.crossroad.config import CrossroadConfig
-from services.crossroad.detector_model import DetectorModel, TrueBox, load_profile, size_profile
+from services.crossroad.detector_model import DetectorModel, TrueBox, load_profile, models_for
 from services.crossroad.lights import read_light
 from services.crossroad.pipeline import CrossroadPipeline
 from services.crossroad.ranging import Intrinsics, RangeEstimate, depth_lookup, estimate
@@ -106,7 +106,20 @@ class CrossroadNode:
         self._seq = 0
         self._clock: tuple[float, float] | None = None  # (stamp_s, monotonic)
         self._control_sent: tuple[str, float] | None = None
+        self._last_decision: str | None = None
         self.heartbeat = Heartbeat(bus, SERVICE, self._counters)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run the model and the logic once before going alive, so the first frames do not stall."""
+        import numpy as np
+
+        if self.detector is not None:
+            self.detector.detect(np.full((480, 640, 3), 114, np.uint8))
+        warm = CrossroadPipeline(self.cfg, self.profile)
+        warm.on_front(0.0, [("car", 0.9, (10, 10, 60, 40))])
+        warm.on_front(0.1, [("car", 0.9, (12, 10, 62, 40)), ("car", 0.9, (200, 10, 260, 40))])
+        warm.step(0.1)
 
     def _counters(self) -> dict[str, int]:
         c = dict(self.counters)
@@ -141,7 +154,7 @@ class CrossroadNode:
 
     def now_s(self) -> float:
         if self._clock is None:
-            return 0.0
+            return time.time()  # no frame yet: the decision sees the front camera as stale
         return self._clock[0] + (time.monotonic() - self._clock[1])
 
     # -- detection -------------------------------------------------------------------------------
@@ -169,11 +182,9 @@ class CrossroadNode:
             import numpy as np
 
             tiled = self.cfg.tiling if camera != "front" else self.cfg.front_tiling
-            lb = size_profile(self.profile, "letterbox", "car")
-            prof = size_profile(self.profile, "tiled" if tiled else "letterbox", "car")
             rng = np.random.default_rng([self.cfg.sim_seed, {"front": 0, "left": 1, "right": 2}[camera]])
-            m = self.sim_models[camera] = DetectorModel(prof, msg.width, msg.height, tiled, rng,
-                                                        tile_band=self.cfg.tile_band(), letterbox_profile=lb)
+            m = self.sim_models[camera] = models_for(self.profile, msg.width, msg.height, tiled, rng,
+                                                     self.cfg.tile_band())
         return m
 
     def _publish_detections(self, camera: str, msg: ColorImage, dets: list, ms: float) -> None:
@@ -282,6 +293,9 @@ class CrossroadNode:
         if o is not None:
             self.pipe.on_obstacles(o.hazards)
         out = self.pipe.step(now)
+        if out.decision != self._last_decision:
+            log.info("decision %s: %s", out.decision, out.reason)
+            self._last_decision = out.decision
         self._control(now, out.wanted_camera)
         active = out.wanted_camera if out.wanted_camera in ("left", "right") else "none"
         self.bus.publish("crossroad/state", CrossingState(
@@ -295,7 +309,8 @@ class CrossroadNode:
             self.bus.publish("voice/request", r)
             self.counters["speech"] += 1
         state = "ok" if self.pipe.detector_ok else "degraded"
-        self.heartbeat.set(state, f"{out.decision}: {out.reason}" if state == "ok" else self.pipe.detector_error)
+        # The decision only (its reason changes every few frames and the heartbeat logs changes).
+        self.heartbeat.set(state, out.decision if state == "ok" else self.pipe.detector_error)
 
     def run(self, stop: StopFlag) -> None:
         next_decision = time.monotonic()

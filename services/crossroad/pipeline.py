@@ -15,7 +15,7 @@ from services.crossroad.config import CrossroadConfig
 from services.crossroad.crossing import CrossingMonitor, CrossingStatus
 from services.crossroad.decision import (Decision, DecisionInputs, LostView, TrackView, decide,
                                          occlusion_start_m)
-from services.crossroad.detector_model import reliable_range_m, size_profile
+from services.crossroad.detector_model import reliable_range_all_m
 from services.crossroad.lights import LightReading
 from services.crossroad.ranging import Intrinsics, RangeEstimate, distance_from_box, estimate
 from services.crossroad.road import RoadRecognizer, RoadState
@@ -98,9 +98,9 @@ class CrossroadPipeline:
         if r is None:
             intr = self.intr[camera]
             tiled = self.cfg.tiling if camera != "front" else self.cfg.front_tiling
-            sp = size_profile(self.profile_raw, "tiled" if tiled else "letterbox", "car")
-            r = self._ranges[camera] = reliable_range_m(sp, intr.fy_px, intr.width, intr.height, tiled,
-                                                        self.cfg.reliable_car_height_m)
+            r, _ = reliable_range_all_m(self.profile_raw, intr.fy_px, intr.width, intr.height, tiled,
+                                        self.cfg.reliable_car_height_m)
+            self._ranges[camera] = r
         return r
 
     def set_detector(self, ok: bool, error: str = "") -> None:

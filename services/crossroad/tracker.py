@@ -22,6 +22,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment  # at import time: a lazy import stalls the first frame
 
 log = logging.getLogger(__name__)
 
@@ -109,8 +110,6 @@ def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _assign(cost: np.ndarray, max_cost: float) -> list[tuple[int, int]]:
     if cost.size == 0:
         return []
-    from scipy.optimize import linear_sum_assignment
-
     rows, cols = linear_sum_assignment(np.where(cost < max_cost, cost, 1e6))
     return [(int(r), int(c)) for r, c in zip(rows, cols) if cost[r, c] < max_cost]
 

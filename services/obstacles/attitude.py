@@ -68,7 +68,7 @@ class Attitude:
 class AttitudeEstimator:
     """Complementary filter over ImuBatch samples (stamps ns, accel m/s^2, gyro rad/s)."""
 
-    def __init__(self, time_constant_s: float = 0.5, stale_after_s: float = 0.3,
+    def __init__(self, time_constant_s: float = 2.5, stale_after_s: float = 0.3,
                  imu_to_camera: np.ndarray | None = None) -> None:
         self.time_constant_s = time_constant_s
         self.stale_after_s = stale_after_s

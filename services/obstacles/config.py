@@ -62,9 +62,11 @@ class ObstaclesConfig:
     #: IMU older than this (against the depth frame's stamp) is stale.
     imu_stale_s: float = 0.3
     #: Complementary filter time constant: gyro for fast head motion, gravity over this time.
-    attitude_time_constant_s: float = 0.5
+    #: Walking (sim gait, 3 scenarios): 0.5 s leaves p99 errors of 5-7 deg (gait acceleration
+    #: leaks in), 2-3 s about 2.5 deg (gyro bias 0.3 deg/s times tau stays small).
+    attitude_time_constant_s: float = 2.5
     #: The depth floor fit may correct the IMU attitude by at most this much ...
-    max_attitude_correction_deg: float = 6.0
+    max_attitude_correction_deg: float = 8.0
     #: ... and the calibrated camera height by at most this much (head bob is 3-5 cm).
     max_height_correction_m: float = 0.10
 

@@ -27,9 +27,10 @@ MIN_DEPTH_SHARE = 0.05
 #: Floor cells in the corridor needed to say "the floor is in view".
 MIN_FLOOR_CELLS = 25
 #: Candidate floor cells for the fit lie within this band of the prior floor: the attitude
-#: error it may correct (tan ~3.5 deg per metre) plus head bob and noise.
+#: error it may correct (tan ~4 deg per metre; the filter's p99 while walking is ~2.5 deg)
+#: plus head bob and noise.
 FIT_BAND_BASE_M = 0.06
-FIT_BAND_PER_M = 0.06
+FIT_BAND_PER_M = 0.07
 #: Cells farther than this (horizontal) are not used for the fit: their noise is large.
 FIT_MAX_DISTANCE_M = 3.5
 #: At most this many cells enter the fit (evenly strided).

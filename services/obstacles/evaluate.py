@@ -148,75 +148,84 @@ def read_bag(path: Path):
 
 
 class Scorer:
+    """Per-frame scoring against SimTruth.
+
+    Precision is split: reports in the *ahead* sector (what the user walks into) and in the side
+    sectors, where things the truth does not list (the posts of an overhang, side walls, kerbs of
+    a side street) are real but unscored; a side report is counted true only when a listed hazard
+    is at its distance. ``false_hazard_frames_pct``: frames with no listed hazard within
+    CLEAR_RANGE_M that report one *ahead*; ``false_any_sector_frames_pct`` counts every sector.
+    """
+
     def __init__(self) -> None:
         self.per: dict[str, dict] = {}
         self.clear_frames = 0
-        self.clear_false = 0
-        self.reports = 0
-        self.true_reports = 0
+        self.clear_false_ahead = 0
+        self.clear_false_any = 0
+        self.rep = {"ahead": [0, 0], "side": [0, 0]}  # [reports, true]
+        self.reports_by_kind: dict[str, int] = {}
         self.err_at_2m: list[float] = []
         self.frames = 0
+        self.false_examples: list[dict] = []
 
     def _rec(self, kind: str) -> dict:
-        return self.per.setdefault(kind, {"expected": 0, "found": 0, "reports": 0, "true": 0, "errors": []})
+        return self.per.setdefault(kind, {"expected": 0, "found": 0, "errors": []})
 
-    def add(self, result: FrameResult, truth: list[dict]) -> None:
+    def add(self, result: FrameResult, truth: list[dict], seq: int | None = None) -> None:
         self.frames += 1
         visible = [t for t in truth if t.get("in_view")]
         near = [t for t in visible if (t.get("range_m") or 1e9) <= CLEAR_RANGE_M]
         reported = list(result.hazards)
+        ahead = [h for h in reported if h.sector == "ahead"]
         if not near:
             self.clear_frames += 1
-            self.clear_false += int(bool(reported))
+            self.clear_false_ahead += int(bool(ahead))
+            self.clear_false_any += int(bool(reported))
+            if ahead and len(self.false_examples) < 10:
+                self.false_examples.append({"seq": seq, "status": result.status,
+                                            "reported": [(h.sector, h.kind, h.distance_m) for h in reported]})
         for grp in ("raised", "drop"):
             cands = [t for t in visible if GROUP.get(t["kind"], "raised") == grp and t.get("ahead_m") is not None
                      and MIN_SCORED_M <= t["ahead_m"] <= MAX_SCORED_M]
             if not cands:
                 continue
             t = min(cands, key=lambda x: x["ahead_m"])
-            kind = t.get("subtype") or t["kind"]
-            rec = self._rec(kind)
+            rec = self._rec(t.get("subtype") or t["kind"])
             rec["expected"] += 1
             d = t["ahead_m"]
-            tol = max(MATCH_ABS_M, MATCH_REL * d)
-            m = [h for h in reported if h.sector == "ahead" and GROUP[h.kind] == grp and abs(h.distance_m - d) <= tol]
+            m = [h for h in ahead if GROUP[h.kind] == grp and abs(h.distance_m - d) <= max(MATCH_ABS_M, MATCH_REL * d)]
             if m:
                 rec["found"] += 1
                 rec["errors"].append(m[0].distance_m - d)
                 if 1.5 <= d <= 2.5:
                     self.err_at_2m.append(abs(m[0].distance_m - d))
         for h in reported:
-            self.reports += 1
-            ok = any(GROUP.get(t["kind"], "raised") == GROUP[h.kind] and
-                     abs(h.distance_m - (t.get("range_m") or 1e9)) <= max(0.5, 0.2 * h.distance_m) for t in visible)
-            if not ok and h.sector == "ahead":
-                ok = any(t.get("ahead_m") is not None and abs(h.distance_m - t["ahead_m"]) <= 0.5 for t in visible)
-            self.true_reports += int(ok)
-            if ok:
-                kind = next((t.get("subtype") or t["kind"] for t in visible
-                             if GROUP.get(t["kind"], "raised") == GROUP[h.kind]), h.kind)
-                self._rec(kind)["true"] += 1
-            self._rec_kind_reports(h)
-
-    def _rec_kind_reports(self, h) -> None:
-        self.per.setdefault("_reports_by_kind", {}).setdefault(h.kind, 0)
-        self.per["_reports_by_kind"][h.kind] += 1
+            self.reports_by_kind[h.kind] = self.reports_by_kind.get(h.kind, 0) + 1
+            tol = max(0.5, 0.2 * h.distance_m)
+            ok = any(GROUP.get(t["kind"], "raised") == GROUP[h.kind] and (
+                abs(h.distance_m - (t.get("range_m") or 1e9)) <= tol
+                or (h.sector == "ahead" and t.get("ahead_m") is not None and abs(h.distance_m - t["ahead_m"]) <= tol))
+                for t in visible)
+            r = self.rep["ahead" if h.sector == "ahead" else "side"]
+            r[0] += 1
+            r[1] += int(ok)
 
     def summary(self) -> dict:
-        out: dict = {"recall": {}, "precision": {}, "distance_error_median_m": {}}
+        out: dict = {"recall": {}, "distance_error_median_m": {}, "frames_expected": {}}
         for kind, rec in self.per.items():
-            if kind.startswith("_"):
-                continue
             out["recall"][kind] = round(100.0 * rec["found"] / rec["expected"], 2) if rec["expected"] else None
             out["distance_error_median_m"][kind] = (round(float(np.median(np.abs(rec["errors"]))), 4)
                                                     if rec["errors"] else None)
-            out.setdefault("frames_expected", {})[kind] = rec["expected"]
-        out["precision_overall_pct"] = round(100.0 * self.true_reports / self.reports, 2) if self.reports else None
-        out["precision"] = {"all": out["precision_overall_pct"]}
-        out["reports_by_kind"] = self.per.get("_reports_by_kind", {})
+            out["frames_expected"][kind] = rec["expected"]
+        pct = lambda a, b: round(100.0 * a / b, 2) if b else None  # noqa: E731
+        out["precision"] = {"ahead": pct(self.rep["ahead"][1], self.rep["ahead"][0]),
+                            "side_sectors": pct(self.rep["side"][1], self.rep["side"][0])}
+        out["reports"] = {"ahead": self.rep["ahead"][0], "side_sectors": self.rep["side"][0]}
+        out["reports_by_kind"] = self.reports_by_kind
         out["clear_frames"] = self.clear_frames
-        out["false_hazard_frames_pct"] = (round(100.0 * self.clear_false / self.clear_frames, 2)
-                                          if self.clear_frames else None)
+        out["false_hazard_frames_pct"] = pct(self.clear_false_ahead, self.clear_frames)
+        out["false_any_sector_frames_pct"] = pct(self.clear_false_any, self.clear_frames)
+        out["false_examples"] = self.false_examples
         out["distance_error_m_at_2m"] = round(float(np.mean(self.err_at_2m)), 4) if self.err_at_2m else None
         out["frames_scored"] = self.frames
         return out
@@ -294,7 +303,7 @@ def _run_mcap(path: Path, runner: Runner, scorer: Scorer) -> None:
         elif suffix == "sim/truth":
             truths[msg.header.seq] = msg.hazards
         for seq in [s for s in pending if s in truths]:
-            scorer.add(pending.pop(seq), truths.pop(seq))
+            scorer.add(pending.pop(seq), truths.pop(seq), seq)
     if bad:
         log.warning("%d malformed messages skipped", bad)
 
@@ -313,7 +322,7 @@ def _run_sim(spec: str, runner: Runner, scorer: Scorer) -> None:
         if fr.imu:
             runner.att.update([s[0] for s in fr.imu], [s[1] for s in fr.imu], [s[2] for s in fr.imu])
         res = runner.frame(fr.depth_mm.astype(np.float32) * np.float32(sim.depth_units_m), fr.stamp_ns, fr.color_bgr)
-        scorer.add(res, fr.truth.get("hazards", []))
+        scorer.add(res, fr.truth.get("hazards", []), fr.seq)
 
 
 def evaluate(source: str, cfg: ObstaclesConfig, camera_height_m: float | None = None) -> tuple[dict, Runner]:

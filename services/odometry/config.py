@@ -18,10 +18,10 @@ class OdometryConfig:
     max_depth_m: float = 8.0  # depth error grows with z^2; beyond ~8 m it is too coarse for odometry
 
     # --- method 2: tracked features + flow + depth ---------------------------------------
-    max_features: int = 300
+    max_features: int = 250
     min_feature_distance_px: int = 12
     feature_quality: float = 0.005
-    lk_window_px: int = 21
+    lk_window_px: int = 15
     lk_levels: int = 3
     fb_max_px: float = 1.0  # forward-backward check: drops salt-and-pepper jumps
     min_points: int = 25  # rescan when fewer tracked points with depth remain

@@ -14,7 +14,6 @@ model is fitted by Gauss-Newton, coarse to fine on small images:
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 
 import cv2
@@ -197,4 +196,4 @@ def pitch_yaw_from_rotation(R_prev_cur: np.ndarray) -> tuple[float, float]:
     return float(w[0]), float(w[1])
 
 
-__all__ = ["FrameFit", "FitResult", "roll_from_rotation", "pitch_yaw_from_rotation", "math"]
+__all__ = ["FrameFit", "FitResult", "roll_from_rotation", "pitch_yaw_from_rotation"]

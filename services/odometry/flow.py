@@ -42,7 +42,7 @@ PIXEL_SIGMA_PX = 1.0
 EDGE_DEPTH_SPREAD = 0.05
 #: Huber threshold (in sigmas) of the refinement.
 HUBER_K = 1.5
-REFINE_ITERATIONS = 6
+REFINE_ITERATIONS = 4
 #: The paper's relation needs a pixel some way off the principal row: closer rows give ratios of noise.
 PAPER_MIN_OFFSET_PX = 25.0
 #: RANSAC iterations / confidence of PnP.
@@ -268,15 +268,18 @@ class FlowOdometry:
         if len(self.tracks) == 0:
             return self.tracks, np.zeros(0, bool)
         p0 = self.tracks.reshape(-1, 1, 2)
-        lk = dict(winSize=(cfg.lk_window_px, cfg.lk_window_px), maxLevel=cfg.lk_levels,
+        win = (cfg.lk_window_px, cfg.lk_window_px)
+        lk = dict(winSize=win, maxLevel=cfg.lk_levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+        # (OpenCV 5's Python binding takes no prebuilt pyramids: each call builds its own)
+        prev_pyr, cur_pyr = self.prev_gray, gray
         if R_prev_cur is not None:
             guess = rotate_pixels(self.tracks, R_prev_cur.T, self.intr).astype(np.float32).reshape(-1, 1, 2)
-            p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, guess.copy(),
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_pyr, cur_pyr, p0, guess.copy(),
                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         else:
-            p1, st, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, None, **lk)
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev_gray, p1, p0.copy(),
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_pyr, cur_pyr, p0, None, **lk)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(cur_pyr, prev_pyr, p1, p0.copy(),
                                                 flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
         p1 = p1.reshape(-1, 2)

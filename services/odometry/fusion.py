@@ -21,7 +21,6 @@ step is tiny, the step is zero. The walked distance grows in horizontal chords o
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
@@ -32,7 +31,7 @@ from services.odometry import pose as se3
 from services.odometry.config import OdometryConfig
 from services.odometry.fit import FrameFit, pitch_yaw_from_rotation, roll_from_rotation
 from services.odometry.flow import FlowOdometry, to_gray
-from services.odometry.imu import AttitudeFilter, GravityAligner
+from services.odometry.imu import AttitudeFilter, GravityAligner, StandingDetector
 from services.odometry.inputs import Intrinsics
 from services.odometry.xshape import XShapeOdometry
 
@@ -95,6 +94,8 @@ class Odometer:
         self.fit = FrameFit(self.intr, self.cfg)
         self.xshape = XShapeOdometry(self.intr, self.cfg)
         self.attitude = AttitudeFilter()
+        self.standing = StandingDetector(self.cfg.still_window_s)
+        self.is_standing = False
         self.gravity = GravityAligner(self.cfg.gravity_window_s, self.cfg.gravity_correct_s)
         self.T_w_c: np.ndarray | None = None
         self.meter = DistanceMeter(self.cfg.distance_anchor_m)
@@ -114,6 +115,7 @@ class Odometer:
         has_gyro = any(s[2] is not None for s in imu)
         if imu:
             R_batch = self.attitude.update(imu)
+            self.is_standing = self.standing.update(imu)
             R_gyro = R_batch if has_gyro else None
         att = self.attitude.state()
         gray = to_gray(color_bgr)
@@ -125,7 +127,7 @@ class Odometer:
 
         step, method, reason, conf, ok, mask = self._choose(gray, depth_m, stamp_ns, R_gyro, att, first, want_mask)
         # standing still: zero-velocity when the IMU is still and the visual step is tiny
-        if att is not None and att.still and step is not None and np.linalg.norm(step[:3, 3]) < STILL_STEP_M:
+        if self.is_standing and step is not None and np.linalg.norm(step[:3, 3]) < STILL_STEP_M:
             step = step.copy()
             step[:3, 3] = 0.0
         if step is None:
@@ -215,4 +217,4 @@ class Odometer:
         return {"frames": self.frames, "invalid": self.invalid, "methods_chosen": dict(self.chosen)}
 
 
-__all__ = ["Odometer", "Estimate", "DistanceMeter", "math"]
+__all__ = ["Odometer", "Estimate", "DistanceMeter"]

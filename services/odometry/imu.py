@@ -14,14 +14,18 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from services.odometry.pose import exp_so3, skew
+from services.odometry.pose import exp_so3
 
 GRAVITY_MPS2 = 9.81
 #: The accelerometer is trusted for tilt only while |a| is within this of g (not during a jolt).
 ACCEL_TRUST_MPS2 = 1.5
-#: "Still" for learning the gyro bias: a head held still by a person still turns at a few
-#: hundredths of a rad/s, which must not be learnt as bias; only a device at rest is this still.
-STILL_GYRO_RADPS = 0.012
+#: "Still" for learning the gyro bias: the raw rate under this (a factory-calibrated bias is
+#: ~0.005 rad/s) while the accelerometer is steady; a head held still slowly turns back and forth
+#: around zero, so what is learnt then averages out.
+STILL_GYRO_RADPS = 0.03
+#: Standing: the accelerometer magnitude varies less than this (RMS, m/s^2) over the window
+#: (walking: ~1-3 m/s^2; a standing person swaying: a few hundredths).
+STANDING_ACCEL_STD_MPS2 = 0.25
 #: A gyro sample further apart than this from the previous one is a gap: not integrated across.
 MAX_GYRO_GAP_S = 0.1
 
@@ -82,7 +86,7 @@ class AttitudeFilter:
     accelerometer). A gyro bias is learnt while the device is still.
     """
 
-    def __init__(self, gain_per_s: float = 0.5, still_gyro_radps: float = STILL_GYRO_RADPS, still_accel_mps2: float = 0.3,
+    def __init__(self, gain_per_s: float = 0.5, still_gyro_radps: float = STILL_GYRO_RADPS, still_accel_mps2: float = 0.1,
                  bias_rate: float = 0.02):
         self.gain_per_s = gain_per_s
         self.still_gyro_radps = still_gyro_radps
@@ -141,10 +145,11 @@ class AttitudeFilter:
         # samples arrive at ~200-400 Hz; scale the per-second gain per sample with the nominal rate
         step = min(1.0, self.gain_per_s / NOMINAL_IMU_HZ)
         self.R_w_c = exp_so3(axis / s * angle * step) @ self.R_w_c
-        still = abs(n - GRAVITY_MPS2) < self.still_accel_mps2 and self.rate < self.still_gyro_radps
+        raw_rate = float(np.linalg.norm(gyr)) if gyr is not None else self.rate
+        still = abs(n - GRAVITY_MPS2) < self.still_accel_mps2 and raw_rate < self.still_gyro_radps
         self.still = still
         if still and gyr is not None:
-            self.bias = (1 - self.bias_rate) * self.bias + self.bias_rate * np.asarray(gyr, float)
+            self.bias = (1 - self.bias_rate * BIAS_RATE_SCALE) * self.bias + self.bias_rate * BIAS_RATE_SCALE * np.asarray(gyr, float)
 
     def state(self) -> ImuState | None:
         if self.R_w_c is None:
@@ -152,6 +157,8 @@ class AttitudeFilter:
         return ImuState(self.R_w_c.copy(), self.still, self.rate, self.count)
 
 
+#: Bias learning per still sample is slow (0.02 * 0.1: a time constant of ~2.5 s at 200 Hz).
+BIAS_RATE_SCALE = 0.1
 #: The nominal IMU sample rate the per-sample tilt gain is derived from (D455 gyro 200 or 400 Hz).
 NOMINAL_IMU_HZ = 200.0
 
@@ -185,6 +192,29 @@ def rotation_toward(v_from: np.ndarray, v_to: np.ndarray, fraction: float = 1.0)
         return np.eye(3)
     angle = math.atan2(s, float(a @ b))
     return exp_so3(axis / s * angle * fraction)
+
+
+class StandingDetector:
+    """Is the wearer standing (not walking)? Walking shakes the head by +-2-3 m/s^2 at the step
+    rate; standing leaves the specific force within a few tenths of g's magnitude. The head may
+    still turn (that is not walking)."""
+
+    def __init__(self, window_s: float = 0.5, max_accel_std_mps2: float = STANDING_ACCEL_STD_MPS2):
+        self.window_ns = int(window_s * 1e9)
+        self.max_std = max_accel_std_mps2
+        self.samples: list[tuple[int, float]] = []
+
+    def update(self, samples) -> bool:
+        for stamp, acc, _ in samples:
+            if acc is not None:
+                self.samples.append((int(stamp), float(np.linalg.norm(acc))))
+        if not self.samples:
+            return False
+        newest = self.samples[-1][0]
+        self.samples = [s for s in self.samples if s[0] >= newest - self.window_ns]
+        if self.samples[-1][0] - self.samples[0][0] < 0.8 * self.window_ns:
+            return False
+        return float(np.std([m for _, m in self.samples])) < self.max_std
 
 
 class GravityAligner:
@@ -240,4 +270,5 @@ class GravityAligner:
         return Rc
 
 
-__all__ = ["GravityAligner", "rotation_toward", "AttitudeFilter", "integrate_gyro", "tilt_from_accel", "align_tilt", "tilt_error_deg", "skew"]
+__all__ = ["GravityAligner", "StandingDetector", "rotation_toward", "AttitudeFilter", "integrate_gyro", "tilt_from_accel",
+           "align_tilt", "tilt_error_deg"]

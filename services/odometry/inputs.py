@@ -204,30 +204,37 @@ class McapRecording:
                 log.warning("recording %s: skipped a malformed %s message: %s", self.path, suffix, exc)
 
     def frames(self) -> Iterator[Frame]:
+        """Frames in seq order; a frame is complete once a message of a later seq shows up (so its
+        IMU batch and ground truth, written after the images, are in)."""
         from schemas.images import color_array, depth_m
 
-        colors, depths, truths = {}, {}, {}
+        parts: dict[int, dict] = {}
         imu: list[ImuSample] = []
         wanted = ("camera/front/color", "camera/front/depth", "camera/front/imu", "sim/truth")
-        for suffix, msg in self._messages(only=wanted):
-            if suffix == "camera/front/imu":
-                imu.extend((s, tuple(a), tuple(g)) for s, a, g in zip(msg.stamps_ns, msg.accel_mps2, msg.gyro_radps))
-                continue
-            seq = msg.header.seq
-            {"camera/front/color": colors, "camera/front/depth": depths, "sim/truth": truths}[suffix][seq] = msg
-            if seq in colors and seq in depths:
-                c, d = colors.pop(seq), depths.pop(seq)
+        names = {"camera/front/color": "color", "camera/front/depth": "depth", "sim/truth": "truth"}
+
+        def flush(before: int | None):
+            nonlocal imu
+            for seq in sorted(k for k in parts if before is None or k < before):
+                got = parts.pop(seq)
+                if "color" not in got or "depth" not in got:
+                    continue
+                c, d, t = got["color"], got["depth"], got.get("truth")
                 stamp = c.header.stamp_ns
-                now = [s for s in imu if s[0] <= stamp]
-                imu = [s for s in imu if s[0] > stamp]
-                t = truths.pop(seq, None)
+                now = [x for x in imu if x[0] <= stamp]
+                imu = [x for x in imu if x[0] > stamp]
                 T = se3.make(se3.R_from_quat(t.orientation_xyzw), t.position_m) if t is not None else None
                 yield Frame(seq, stamp, color_array(c), depth_m(d), now, T,
                             t.distance_walked_m if t is not None else None)
-                for old in [k for k in colors if k < seq]:
-                    colors.pop(old)
-                for old in [k for k in depths if k < seq]:
-                    depths.pop(old)
+
+        for suffix, msg in self._messages(only=wanted):
+            seq = msg.header.seq
+            yield from flush(seq)
+            if suffix == "camera/front/imu":
+                imu.extend((s_, tuple(a), tuple(g)) for s_, a, g in zip(msg.stamps_ns, msg.accel_mps2, msg.gyro_radps))
+            else:
+                parts.setdefault(seq, {})[names[suffix]] = msg
+        yield from flush(None)
 
 
 class RealSenseBag:

@@ -19,8 +19,6 @@ import time
 from collections import Counter
 from typing import Any
 
-import numpy as np
-
 from schemas.images import color_array, depth_m, mask_msg
 from schemas.messages import CameraInfo, ColorImage, DepthImage, ImuBatch, Odometry
 from services.odometry import pose as se3
@@ -212,4 +210,4 @@ def _main(argv: list[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["OdometryNode", "main", "np"]
+__all__ = ["OdometryNode", "main"]

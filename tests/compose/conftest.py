@@ -8,7 +8,7 @@ touched. With no Docker engine (or no compose command) every test here is skippe
 What runs where (compose.yaml): headset pod = router-headset, capture, voice; belt-pack pod =
 router-beltpack, odometry, obstacles, crossroad; the link between the pods is ``link_net`` over
 mutual TLS. The tests add two one-off containers in the headset's network namespace: the
-*feeder* (``wayguide replay`` of a recording: capture's replay path) and the *observer*
+*feeder* (``wayguide capture --source replay``: capture replaying a recording) and the *observer*
 (``python -m wayguide.deploy observe``: JSON lines of what the headset hears).
 """
 
@@ -232,8 +232,10 @@ class Stack:
         raise AssertionError(f"observer did not start: {c.logs()[-2000:]!r}")
 
     def replay(self, recording_name: str, speed: float = 1.0):
-        return self.one_off("feeder", ["replay", f"/recordings/{recording_name}", "--speed", str(speed),
-                                       "--wait-s", "0.5"])
+        """capture itself, replaying a recording (side cameras only while crossroad enables them);
+        it exits when the file ends."""
+        return self.one_off("capture", ["capture", "--source", "replay", "--file", f"/recordings/{recording_name}",
+                                        "--speed", str(speed), "--start-delay", "0.5"])
 
 
 def observed(container) -> list[dict]:

@@ -3,7 +3,7 @@
 The recording is the simulator's walk to a kerb, a wait for a gap in the traffic and the crossing
 (``services.capture.sim.cli.write_recording("crossing", ...)``), with its ground truth on
 ``sim/truth`` (events ``at_kerb``, ``crossing_start``, ``far_kerb``; ``distance_walked_m``). The
-feeder (``wayguide replay``: capture's replay path) plays it into the headset; an observer on the
+feeder (``wayguide capture --source replay``) plays it into the headset; an observer on the
 headset records what voice says (``voice/event``) and what decided it. Each test plays its own
 copy with the time stamps moved to "now", so services see time go forward across tests.
 
@@ -14,6 +14,7 @@ all but the corrupt-input test.
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
 import time
 from collections import Counter
@@ -28,7 +29,11 @@ from tests.compose.conftest import (BELTPACK_SERVICES, DEVICE, HEADSET_SERVICES,
 
 pytestmark = pytest.mark.compose
 
-SCENARIO, SEED, WALK_S = "crossing", 7, 40.0
+SCENARIO, SEED, WALK_S = "crossing", 7, 24.0
+#: One lane and a 4 s wait keep the walk short (kerb ~9 s, crossing ~13-19 s): the simulator
+#: renders ~15 frames/s on these machines, so the recording is made once per simulator version.
+#: Frames JPEG/PNG compressed, as capture sends them across the link.
+SIM_PARAMS = {"lanes": 1, "wait_s": 4.0}
 #: The issue: "the headset says the crossing assistant is offline within 2 s".
 OFFLINE_WITHIN_S = 2.0
 #: After the link is back, the headset must hear the crossing assistant again within this long
@@ -69,28 +74,32 @@ def _sim_source_hash() -> str:
     return h.hexdigest()[:12]
 
 
+def walk_recording(tmp_dir: Path) -> Path:
+    """The simulated walk, made once per simulator version (cached under .build/recordings)."""
+    from services.capture.sim.cli import write_recording
+
+    cache = REPO / ".build" / "recordings"
+    cache.mkdir(parents=True, exist_ok=True)
+    params = "-".join(f"{k}{v}" for k, v in sorted(SIM_PARAMS.items()))
+    path = cache / f"{SCENARIO}-s{SEED}-{int(WALK_S)}s-{params}-{_sim_source_hash()}.mcap"
+    if not path.exists():
+        made = Path(write_recording(SCENARIO, SEED, WALK_S, tmp_dir, side_cameras=True, device=DEVICE,
+                                    compress=True, **SIM_PARAMS))
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        shutil.copy(made, tmp)
+        tmp.rename(path)
+    return path
+
+
 @pytest.fixture(scope="module")
 def walk(tmp_path_factory) -> Walk:
-    """The simulated walk, made once per simulator version (cached under .build/recordings)."""
     try:
-        from services.capture.sim.cli import write_recording
+        import services.capture.sim.cli  # noqa: F401
     except ImportError as exc:
         pytest.skip(f"waits on the simulator: services.capture.sim.cli.write_recording ({exc})")
     from services.capture.recording import read_recording
 
-    cache = REPO / ".build" / "recordings"
-    cache.mkdir(parents=True, exist_ok=True)
-    path = cache / f"{SCENARIO}-s{SEED}-{int(WALK_S)}s-{_sim_source_hash()}.mcap"
-    if not path.exists():
-        out = tmp_path_factory.mktemp("sim")
-        made = write_recording(SCENARIO, SEED, WALK_S, out, side_cameras=True)
-        made = Path(made) if made else None
-        if made is None or made.suffix != ".mcap":
-            found = sorted(out.rglob("*.mcap"))
-            assert found, f"write_recording wrote no .mcap under {out}"
-            made = found[0]
-        shutil.copy(made, path.with_suffix(".tmp"))
-        path.with_suffix(".tmp").rename(path)
+    path = walk_recording(tmp_path_factory.mktemp("sim"))
     counts: Counter = Counter()
     first = last = None
     for rec in read_recording(path):
@@ -128,11 +137,15 @@ def restamped(src: Path, dst: Path, lead_s: float = 2.0, corrupt_every: int = 0,
     n = 0
     with RecordingWriter(dst, {"source": src.name, "restamped": "true"}) as w:
         for rec in read_recording(src):
-            if offset is None:
-                offset = time.time_ns() + int(lead_s * 1e9) - rec.log_time_ns
             payload = rec.payload
             try:
-                payload = msgpack.packb(_shift(msgpack.unpackb(payload, raw=False), offset), use_bin_type=True)
+                body = msgpack.unpackb(payload, raw=False)
+                if offset is None:  # the first header stamp goes to now + lead
+                    stamp = (body.get("header") or {}).get("stamp_ns") if isinstance(body, dict) else None
+                    if isinstance(stamp, int):
+                        offset = time.time_ns() + int(lead_s * 1e9) - stamp
+                if offset is not None:
+                    payload = msgpack.packb(_shift(body, offset), use_bin_type=True)
             except Exception as exc:  # keep a payload we can not parse as it is; it is test input
                 print(f"restamp: {rec.key}: left as is ({exc})")
             if corrupt_every and "/camera/" in rec.key and rec.key.endswith(("color", "depth")):
@@ -141,7 +154,7 @@ def restamped(src: Path, dst: Path, lead_s: float = 2.0, corrupt_every: int = 0,
                     payload = payload[: len(payload) // 3]  # a torn frame: not valid msgpack
                 elif n % corrupt_every == 1:
                     payload = b"\x00garbage" * 8
-            w.write(rec.key, payload, rec.log_time_ns + offset)
+            w.write(rec.key, payload, rec.log_time_ns)  # replay paces by differences of log times
     if truncate_at:
         size = dst.stat().st_size
         with open(dst, "r+b") as fh:
@@ -209,6 +222,8 @@ def max_gap(ts: list[float], t0: float, t1: float) -> float:
 
 def finish(stack, obs, feeder, walk: Walk, tail_s: float = 3.0) -> list[dict]:
     rc = wait_exit(feeder, walk.span_s * 3 + 60)
+    for copy in stack.recordings.glob("*.mcap"):  # restamped copies are hundreds of MB
+        copy.unlink()
     log = feeder.logs().decode(errors="replace")
     assert rc == 0, f"the feeder failed ({rc}): {log[-1500:]}"
     time.sleep(tail_s)
@@ -314,7 +329,7 @@ def test_corrupt_frames_and_truncated_recording(services, walk):
     lines = finish(stack, obs, feeder, walk)
     obs2, feeder2, _ = play(stack, walk, "walk-truncated.mcap", truncate_at=0.6)
     lines2 = finish(stack, obs2, feeder2, walk)
-    assert "replayed" in feeder2.logs().decode(errors="replace"), "the truncated recording must be read up to the damage"
+    assert times(lines2, "/sim/truth"), "the truncated recording must be played up to the damage"
 
     after = {s: stack.restarts(s) for s in watched}
     assert after == before, f"a service restarted on bad input: {before} -> {after}"

@@ -46,12 +46,12 @@ def _jpeg(w: int, h: int) -> bytes:
 
 def vehicles() -> list[Vehicle]:
     """Traffic from the right (moving left): one car in the far lane passes the front view at
-    ~2 s (the road is seen), one in the near lane arrives at ~10 s (WAIT), then a long gap."""
+    ~4 s (the road is seen), one in the near lane arrives at ~12 s (WAIT), then a long gap."""
     v = 20.0 * KMH
     y1, y2 = ROAD["kerb"] + 1.75, ROAD["kerb"] + 5.25
     return [
-        Vehicle(1, "car", 1, y2, v * 2.0, -v, 4.5, 1.8, 1.5),
-        Vehicle(2, "car", 0, y1, v * 10.0, -v, 4.5, 1.8, 1.5),
+        Vehicle(1, "car", 1, y2, v * 4.0, -v, 4.5, 1.8, 1.5),
+        Vehicle(2, "car", 0, y1, v * 12.0, -v, 4.5, 1.8, 1.5),
         Vehicle(3, "car", 0, y1, v * 70.0, -v, 4.5, 1.8, 1.5),
     ]
 
@@ -174,7 +174,7 @@ def test_crossing_wait_cross_follow_veer_arrive(spawn_service, bus_client, zenoh
     env = {"WAYGUIDE_CROSSROAD_TILE_BAND_TOP": "0.35", "WAYGUIDE_CROSSROAD_TILE_BAND_BOTTOM": "0.65"}
     svc = spawn_service("crossroad", crossroad_args(tiling=True), zenoh_port, env=env)
     svc.wait_alive(bus, "crossroad")
-    cap = FakeCapture(bus, SIDE, duration_s=30.0)
+    cap = FakeCapture(bus, SIDE, duration_s=34.0)
 
     def on_state(_k, msg) -> None:
         if msg.decision == "CROSS" and cap.walker.start_s is None:
@@ -183,13 +183,18 @@ def test_crossing_wait_cross_follow_veer_arrive(spawn_service, bus_client, zenoh
     bus.subscribe("crossroad/state", on_state)
     cap.thread.start()
     try:
-        assert wait_for(lambda: any(s.decision == "ARRIVED" for s in states_of(states)), 35.0), \
+        assert wait_for(lambda: any(s.decision == "ARRIVED" for s in states_of(states)), 38.0), \
             f"no ARRIVED; decisions: {[(s.decision, s.reason) for s in states_of(states)][-15:]}\n{svc.output()[-3000:]}"
     finally:
         cap.stop.set()
         cap.thread.join(5)
     seq = states_of(states)
     decisions = [s.decision for s in seq]
+    prev = None
+    for s_ in seq:
+        if (s_.decision, s_.reason) != prev:
+            print(f"{(s_.header.stamp_ns - cap.t0_ns) * 1e-9:6.1f} {s_.decision} {s_.reason}")
+            prev = (s_.decision, s_.reason)
     # The right camera (traffic comes from the right) was enabled, the left one never.
     assert any(c.camera == "right" and c.enable for c in cap.controls), cap.controls
     assert not any(c.camera == "left" and c.enable for c in cap.controls)
@@ -206,9 +211,9 @@ def test_crossing_wait_cross_follow_veer_arrive(spawn_service, bus_client, zenoh
         t = (stamp - cap.t0_ns) * 1e-9
         tz = min((abs(tt - t), z) for tt, z in cap.truth_log)[1]
         assert tz > ct, f"CROSS at t={t:.1f} s with a vehicle {tz:.1f} s away (crossing takes {ct:.1f} s)"
-    # The near car (id 2) was not judged clear: CROSS came after it passed (~10 s).
+    # The near car (id 2) was not judged clear: CROSS came after it passed (~12 s).
     t_cross = (cross_stamps[0] - cap.t0_ns) * 1e-9
-    assert t_cross > 10.0
+    assert t_cross > 12.0
     # Stable tracking: one track id follows the approaching car on the right camera for many frames.
     right = [m for m in tracks.decoded("crossroad/tracks") if m.camera == "right"]
     ids = {}
@@ -216,7 +221,9 @@ def test_crossing_wait_cross_follow_veer_arrive(spawn_service, bus_client, zenoh
         for tr in m.tracks:
             if tr.approaching and tr.speed_mps is not None:
                 ids[tr.track_id] = ids.get(tr.track_id, 0) + 1
-    assert ids and max(ids.values()) >= 15, ids
+    summary = [(m.header.seq, [(t.track_id, t.approaching, t.speed_mps, t.distance_m) for t in m.tracks])
+               for m in right][:60]
+    assert ids and max(ids.values()) >= 15, (ids, len(right), summary, svc.output()[-2000:])
     best = max(ids, key=ids.get)
     speeds = [tr.speed_mps for m in right for tr in m.tracks if tr.track_id == best and tr.speed_mps is not None]
     assert np.median(speeds) == pytest.approx(20 * KMH, rel=0.35)

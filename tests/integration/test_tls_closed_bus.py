@@ -279,3 +279,18 @@ def test_loopback_development_stays_open():
     finally:
         b.close()
         a.close()
+
+
+def test_rendered_router_configs_parse_for_any_device(tmp_path):
+    """`wayguide certs` renders both router configs: no placeholder left, zenoh accepts them, and the
+    ACL names this device's key space and certificate names only."""
+    out = tmp_path / "wg7"
+    made = make_device_certs("wg7", out)
+    for role in ("headset", "beltpack"):
+        cfg = out / f"router-{role}.json5"
+        assert cfg in made
+        text = cfg.read_text()
+        assert "@" not in text.replace("@zenoh", ""), "unrendered placeholder"
+        assert "wayguide/wg7/**" in text and "wg7-router-beltpack" in text and "wg0" not in text
+        assert f"/certs/router-{role}.pem" in text
+        zenoh.Config.from_file(str(cfg))  # raises on an unknown key or a bad value

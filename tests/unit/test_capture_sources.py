@@ -128,3 +128,20 @@ def test_reopener_reopens_with_backoff(monkeypatch):
     assert got == [1, 3, 4]
     assert r.reopens == 1 and r.source.opens == 3
     assert states == ["ok", "error", "error", "ok"]
+
+
+def test_db3_in_real_time_skips_frames_it_is_too_late_for(db3):
+    import time
+
+    src = BagSource(db3, realtime=True)
+    src.open()
+    try:
+        first = src.read()
+        time.sleep(0.25)  # a stalled consumer: ~7 frame periods
+        nxt = src.read()
+    finally:
+        src.close()
+    assert first.seq == 0
+    assert nxt is not None and nxt.seq > 2 and src.late_skipped == nxt.seq - 1
+    assert nxt.imu, "the IMU samples of skipped frames go with the next frame"
+    assert len(nxt.imu) >= (nxt.seq - 1) * (200 // 30)

@@ -194,6 +194,9 @@ def test_light_priority_and_no_road_and_watch_time():
     red = LightReading("red", 0.95, "red")
     assert decide(inputs(light=red), CFG).decision == "WAIT"
     assert decide(inputs(road=RoadState(False, "none", False, 0, 0, "")), CFG).decision == "NO_ROAD"
+    # ... but a dead front camera can not tell there is no road
+    assert decide(inputs(road=RoadState(False, "none", False, 0, 0, ""), front_last_frame_s=None),
+                  CFG).decision == "UNKNOWN"
     assert decide(inputs(side_watch_since_s=9.5), CFG).decision == "WAIT"
     assert decide(inputs(clear_since_s=9.9), CFG).decision == "WAIT"
     # An unconfident red is not trusted; a green never overrides a close vehicle.
@@ -273,3 +276,23 @@ def test_speech_texts_and_priorities():
     assert a.priority == "urgent" and a.text == "Go back! Truck from the left."
     v = sp.on_veer(3.0, "right")
     assert "Veering right" in v.text
+
+
+def test_a_near_truck_hides_the_far_lane_and_limits_the_sight():
+    from services.crossroad.decision import occlusion_start_m
+    from services.crossroad.scenarios import Camera, Vehicle, vehicle_box
+
+    cfg = DecisionConfig(road_width_m=7.0, lanes=2, speed_limit_kmh=30.0)
+    intr = Intrinsics.from_fov(1920, 1080, 30.0)
+    cam = Camera("left", intr, -90.0)
+    truck = Vehicle(1, "truck", 0, 0.5 + 1.75, -15.0, 0.0, 9.0, 2.5, 3.4)  # stopped in the near lane, 15 m
+    box, z = vehicle_box(truck, 0.0, cam)
+    tv = TrackView(1, "truck", True, est(math.inf, approaching=False, d=z), box)
+    occ, tid = occlusion_start_m([tv], "left", intr, cfg, cfg.sight_needed_m())
+    assert tid == 1 and occ == pytest.approx(z)
+    d = decide(inputs(tracks=[tv], occluded_from_m=occ, occluder_id=tid, reliable_range_m=90.0), cfg)
+    assert d.decision == "UNKNOWN" and "blocked" in d.reason
+    # One lane only: a vehicle hides only its own lane, whose followers can not overtake it.
+    one = DecisionConfig(road_width_m=3.5, lanes=1, speed_limit_kmh=30.0)
+    occ1, _ = occlusion_start_m([tv], "left", intr, one, one.sight_needed_m())
+    assert occ1 is None

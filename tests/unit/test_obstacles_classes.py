@@ -171,3 +171,17 @@ def test_speech_phrases_priorities_and_repeats():
     assert len(pol.requests([closer, side], 0.8 + CFG.speech_repeat_s, hdr)) == 2
     high = pol.requests([Hazard("ahead", "drop_off", 2.5, 0.0, -0.15, 0.9)], 10.0, hdr)
     assert high[0].priority == "high" and not high[0].text.startswith("Stop")
+
+
+def test_curb_does_not_tilt_the_fitted_floor():
+    # The lower street fills most of the view and the IMU is 2 deg off: a plane fitted across the
+    # kerb would tilt between the two levels, turn the near floor into an "obstacle" and hide the
+    # kerb. The fit uses only the floor reached from the bottom of the view without a step.
+    res = run(Scene(step_y_m=1.2, step_depth_m=0.14), pitch=55.0, roll=-6.0, h=1.48, imu_error_deg=(-2.0, -1.0),
+              noise=0.002)
+    from services.obstacles.attitude import angles_from_up
+    p, r = angles_from_up(res.plane.up)
+    assert p == pytest.approx(55.0, abs=0.5) and r == pytest.approx(-6.0, abs=0.5)
+    kinds = {(h.sector, h.kind) for h in res.hazards}
+    assert ("ahead", "drop_off") in kinds and not any(k == "obstacle" for _, k in kinds)
+    assert ahead(res)[0].distance_m == pytest.approx(1.2, abs=0.08)

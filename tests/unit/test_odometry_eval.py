@@ -65,3 +65,23 @@ def test_eval_writes_trajectory_and_metrics(slambook, tmp_path, capsys):
 def test_eval_bad_input_is_one_line_error(tmp_path, capsys):
     assert main([str(tmp_path / "missing.mcap")]) == 1
     assert "expected an existing .mcap" in capsys.readouterr().err
+
+
+def test_eval_on_a_recording_of_a_simulated_walk(tmp_path):
+    from services.capture.sim.cli import write_recording
+
+    rec = write_recording("corridor", 5, 0.6, tmp_path / "rec")
+    out = tmp_path / "m.json"
+    assert main([str(rec), "--method", "auto", "--json", str(out), "--traj", str(tmp_path / "t.txt")]) == 0
+    m = json.loads(out.read_text())
+    assert m["frames"] >= 15 and m["frames_with_truth"] == m["frames"]
+    assert m["methods_chosen"].get("flow", 0) >= m["frames"] - 2
+    assert m["rpe_trans_m"] < 0.01  # a standing start: millimetres per frame
+
+
+def test_realsense_bag_playback():
+    bag = _shared(REPO.parent / "shared" / "data" / "realsense" / "single_depth_color_640x480.bag")
+    src = open_input(str(bag))
+    frames = list(src.frames())
+    assert frames and frames[0].color_bgr.shape == (480, 640, 3)
+    assert src.intrinsics.fx > 500 and 0.3 < float(np.median(frames[0].depth_m[frames[0].depth_m > 0])) < 10

@@ -65,3 +65,39 @@ def test_align_tilt_keeps_heading():
     R = align_tilt(R_vis, R_imu, 1.0)
     assert tilt_error_deg(R, R_imu) < 1e-6
     assert abs(se3.heading_deg(R) - se3.heading_deg(R_vis)) < 0.5
+
+
+def test_gravity_aligner_levels_a_tilted_visual_world_despite_acceleration():
+    from services.odometry.imu import GravityAligner
+
+    dt = 1 / 30
+    al = GravityAligner(window_s=2.0, correct_s=1.0)
+    R_err = se3.exp_so3([math.radians(2.0), 0.0, math.radians(-1.0)])  # the visual world is tilted
+    p_true, v_true, p_est = np.zeros(3), np.zeros(3), np.zeros(3)
+    worst_after = 0.0
+    for k in range(240):  # 8 s: stand 1 s, accelerate 1.5 m/s^2 for 1 s, walk
+        t = k * dt
+        a_true = np.array([0.0, 0.0, 1.5]) if 1.0 <= t < 2.0 else np.zeros(3)
+        v_new = v_true + a_true * dt
+        step = (v_true + v_new) / 2 * dt
+        v_true = v_new
+        p_true = p_true + step
+        p_est = p_est + R_err @ step
+        f_c = a_true - np.array([0.0, G, 0.0])  # level camera: specific force in camera = world
+        Rc = al.update(R_err, p_est, [f_c] * 6, dt)
+        R_err = Rc @ R_err
+        if t > 5.0:
+            worst_after = max(worst_after, se3.angle_deg(R_err))
+    assert worst_after < 0.3
+
+
+def test_standing_detector_tells_walking_from_standing():
+    from services.odometry.imu import StandingDetector
+
+    det = StandingDetector(0.5)
+    rng = np.random.default_rng(0)
+    stand = [(int(i * 5e6), (0.0, -G + rng.normal(0, 0.02), 0.0), (0.0, 0.05, 0.0)) for i in range(200)]
+    assert det.update(stand)
+    walk = [(int((200 + i) * 5e6), (0.0, -G + 2.5 * math.sin(2 * math.pi * 1.9 * i / 200), 0.3), None)
+            for i in range(200)]
+    assert not det.update(walk)

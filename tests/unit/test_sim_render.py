@@ -127,6 +127,17 @@ def test_depth_occlusion_shadow_left_of_foreground():
     assert (out[:, 310:390] > 0).mean() > 0.95
 
 
+def test_look_pose_pitch_and_roll_signs():
+    from services.capture.sim.render import look_pose
+
+    T = look_pose(0, 0, 1.6, 90.0, pitch_deg=-20.0, roll_deg=5.0)
+    assert T[:3, 2] @ np.array([0, 1.0, 0]) > 0.9  # looks north
+    assert T[2, 2] == pytest.approx(-math.sin(math.radians(20.0)))  # optical axis points down
+    # Right side down (roll about the pitched optical axis).
+    assert T[2, 0] == pytest.approx(-math.sin(math.radians(5.0)) * math.cos(math.radians(20.0)), abs=1e-9)
+    assert np.allclose(look_pose(0, 0, 1.6, 90.0, -20.0), camera_pose(0, 0, 1.6, 90.0, -20.0))
+
+
 def test_intrinsics_fov():
     assert 75 < D455_COLOR.hfov_deg < 90
     k = Intrinsics(640, 480, 554.3, 554.3, 319.5, 239.5)

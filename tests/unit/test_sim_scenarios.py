@@ -1,6 +1,5 @@
 """Every scenario builds, renders, and reports sane truth; hazards course distances."""
 
-import numpy as np
 import pytest
 
 from services.capture.sim import SCENARIOS, Simulator

@@ -60,8 +60,12 @@ def test_unknown_parameter_and_scenario_are_errors():
 def test_level_camera_at_rest_reads_gravity():
     sim = Simulator("corridor", seed=0, duration_s=0.3, length_m=10.0, pitch_deg=0.0, pitch_var_deg=0.0,
                     head_yaw_deg=0.0, roll_deg=0.0, start_delay_s=5.0, imu_misalignment_deg=0.0)
-    acc = np.array([a for f in sim.frames() for _, a, _ in f.imu])
+    frames = list(sim.frames())
+    acc = np.array([a for f in frames for _, a, _ in f.imu])
     assert acc.mean(axis=0) == pytest.approx([0.0, -9.81, 0.0], abs=0.1)
+    assert frames[-1].truth["pitch_deg"] == pytest.approx(0.0, abs=0.5)
+    assert frames[-1].truth["roll_deg"] == pytest.approx(0.0, abs=0.5)
+    assert frames[-1].truth["camera_height_m"] == pytest.approx(1.75 - 0.12, abs=0.03)
 
 
 def test_all_scenarios_registered():

@@ -1,6 +1,5 @@
 """Vehicles: projection of true boxes, truth fields, crossing scenario timing."""
 
-import math
 
 import numpy as np
 import pytest
@@ -82,6 +81,9 @@ def test_crossing_truth_and_events():
     assert entry["class"] == veh.cls and entry["speed_mps"] == pytest.approx(veh.speed_mps)
     assert entry["time_to_user_s"] is None or entry["time_to_user_s"] < 1.0
     assert entry["occluded"]["front"] is None or 0.0 <= entry["occluded"]["front"] <= 1.0
+    vb, ab = entry["visible_boxes_px"]["front"], entry["boxes_px"]["front"]
+    if vb is not None:  # the visible part lies inside the amodal box
+        assert ab[0] <= vb[0] <= vb[2] <= ab[2] and ab[1] <= vb[1] <= vb[3] <= ab[3]
     # Two seconds earlier it approaches: seen in the side camera it comes from, time to user ~2 s.
     t0 = t_pass - 2.0
     sim.scene.update(t0)

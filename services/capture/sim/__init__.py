@@ -12,6 +12,14 @@ Public API (other services code against these names)::
         f.seq, f.stamp_ns, f.color_bgr, f.depth_mm, f.imu, f.side, f.truth
     sim.trajectory_tum()  # "t tx ty tz qx qy qz qw" per delivered frame (camera-to-world)
 
+Single test scenes (e.g. a box at a given distance, camera at a given pitch/roll)::
+
+    from services.capture.sim.world import World, Plane, Box, Cylinder
+    from services.capture.sim.render import Renderer, DepthNoise, D455_COLOR, look_pose
+    w = World(seed=0); w.add(Plane(z_m=0.0)); w.add(Box(center_m=(0, 3, 0.3), size_m=(0.6, 0.4, 0.6)))
+    color, depth_m, labels = Renderer(w, D455_COLOR).render(look_pose(0, 0, 1.6, 90, pitch_deg=-20, roll_deg=3))
+    depth_mm = DepthNoise(seed=0).apply(depth_m)
+
 Modules: ``world`` (primitives Plane/Box/Quad/Cylinder, materials, procedural textures,
 HazardSpec), ``render`` (Renderer, DepthNoise, Intrinsics), ``motion`` (Walker with gait,
 ImuModel), ``traffic`` (Road, Vehicle, VEHICLE_CLASSES, vehicle_box_px), ``scenarios``
@@ -46,7 +54,8 @@ user), ``direction`` (left_to_right | right_to_left for a user facing the road),
 width_m, height_m``, ``boxes_px`` {front, left, right}: amodal true box [x1, y1, x2, y2] clipped to
 the image or None (computed for all three cameras, rendered or not), ``occluded`` {camera:
 fraction of the vehicle's own silhouette hidden by other things, None when not rendered /
-not in view}, ``visible_px``, ``distance_along_road_m`` (front bumper to the user's crossing
+not in view}, ``visible_px``, ``visible_boxes_px`` {camera: box of the pixels actually seen
+(occlusion-aware; only for rendered cameras), else None}, ``distance_along_road_m`` (front bumper to the user's crossing
 line, > 0 approaching), ``lateral_distance_m``, ``time_to_user_s`` (front bumper reaches the
 user's line; None once passed). SimTruth.header.stamp_ns is the true capture instant.
 
@@ -74,9 +83,10 @@ cylinders: fine for geometry and tracking, but an object detector trained on rea
 not recognise them), people avoiding the walker (they are placed so they never collide).
 """
 
-from services.capture.sim.render import D455_COLOR, WEBCAM, DepthNoise, Intrinsics, Renderer
+from services.capture.sim.render import D455_COLOR, WEBCAM, DepthNoise, Intrinsics, Renderer, look_pose
 
-__all__ = ["Simulator", "SimFrame", "SCENARIOS", "Intrinsics", "D455_COLOR", "WEBCAM", "Renderer", "DepthNoise"]
+__all__ = ["Simulator", "SimFrame", "SCENARIOS", "Intrinsics", "D455_COLOR", "WEBCAM", "Renderer", "DepthNoise",
+           "look_pose"]
 
 
 def __getattr__(name):

@@ -61,6 +61,25 @@ D455_COLOR = Intrinsics(640, 480, 386.0, 386.0, 321.2, 238.6)
 #: A generic USB webcam at 640x480 with ~60 deg horizontal field of view (fx = 320 / tan 30deg).
 WEBCAM = Intrinsics(640, 480, 554.3, 554.3, 319.5, 239.5)
 
+#: Optical axes (x right, y down, z forward) expressed in a body FLU frame (x fwd, y left, z up).
+R_FLU_OPT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def look_pose(x_m: float, y_m: float, z_m: float, heading_deg: float = 90.0, pitch_deg: float = 0.0,
+              roll_deg: float = 0.0) -> np.ndarray:
+    """Camera-to-world 4x4 (optical frame) for a camera at (x, y, z) looking along ``heading_deg``
+    (counter-clockwise from east: 90 = north), pitched ``pitch_deg`` (+ = up) and rolled
+    ``roll_deg`` (+ = right side down): handy to render single test scenes."""
+    ps, th, ro = math.radians(heading_deg), math.radians(pitch_deg), math.radians(roll_deg)
+    Rz = np.array([[math.cos(ps), -math.sin(ps), 0], [math.sin(ps), math.cos(ps), 0], [0, 0, 1.0]])
+    Ry = np.array([[math.cos(-th), 0, math.sin(-th)], [0, 1.0, 0], [-math.sin(-th), 0, math.cos(-th)]])
+    Rx = np.array([[1.0, 0, 0], [0, math.cos(ro), -math.sin(ro)], [0, math.sin(ro), math.cos(ro)]])  # left side up
+    T = np.eye(4)
+    T[:3, :3] = Rz @ Ry @ Rx @ R_FLU_OPT
+    T[:3, 3] = (x_m, y_m, z_m)
+    return T
+
+
 #: Sky colour gradient (BGR) from the horizon to the zenith.
 SKY_HORIZON_BGR = np.array([235.0, 215.0, 195.0], np.float32)
 SKY_ZENITH_BGR = np.array([215.0, 160.0, 110.0], np.float32)
@@ -129,7 +148,7 @@ class Renderer:
         self._rng = np.random.default_rng([int(seed), 2654435761 % 2**31])
         pad = 64
         #: Unit-normal bank; every frame takes a random window (cheaper than fresh normals).
-        self._noise_bank = self._rng.standard_normal((h + pad, w + pad, 3), dtype=np.float32)
+        self._noise_bank = self._rng.standard_normal((3, h + pad, w + pad), dtype=np.float32)  # planar
         self._pad = pad
         #: Per-frame byproducts other models use: cosine of incidence, primitive screen rects.
         self.last_cos = np.ones((h, w), np.float32)
@@ -377,11 +396,13 @@ class Renderer:
             sigma = cv2.sqrt(lum * np.float32(0.02) + np.float32(1.5))
             if cam_gain != 1.0:
                 sigma *= np.float32(cam_gain)
-            nl = self._noise_bank[oy : oy + h, ox : ox + w, 0] * sigma
+            bank = self._noise_bank
+            nl = bank[0, oy : oy + h, ox : ox + w] * sigma
+            chroma = np.float32(0.8)
             for k in range(3):
                 chans[k] += nl
                 if k:
-                    chans[k] += self._noise_bank[oy : oy + h, ox : ox + w, k] * np.float32(0.8)
+                    chans[k] += bank[k, oy : oy + h, ox : ox + w] * chroma
         img = cv2.merge([cv2.convertScaleAbs(c) for c in chans])
         return img, depth, lab
 
@@ -478,12 +499,18 @@ class DepthNoise:
         self._gauss = (white + corr) * np.float32(math.sqrt(0.5))
         self._uniform = rng.random((H, W), dtype=np.float32)
         # Correlated uniform field (clusters): blurred normal mapped through its CDF.
+        # Two scales so that dropout clusters are irregular, not round spots.
         blob = cv2.GaussianBlur(rng.standard_normal((H, W), dtype=np.float32), (0, 0), 6.0)
         blob /= blob.std()
+        fine = cv2.GaussianBlur(rng.standard_normal((H, W), dtype=np.float32), (0, 0), 1.5)
+        blob += 0.6 * fine / fine.std()
         # Rank transform: exactly uniform marginals, spatially clustered.
         ranks = np.empty(blob.size, np.float32)
         ranks[np.argsort(blob, axis=None)] = (np.arange(blob.size, dtype=np.float32) + 0.5) / blob.size
         self._cuniform = ranks.reshape(H, W)
+        # Random speckle and clustered blobs do not depend on the scene: one boolean bank.
+        self._random_drop = (self._uniform < self.speckle_frac) | (
+            self._cuniform[::-1, ::-1] < self.blob_frac)  # flipped: independent of the fill clusters
         self._bank_shape = (h, w)
 
     def _crop(self, bank: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -532,12 +559,13 @@ class DepthNoise:
         nxt[:, -1] = np.inf
         drop |= xr > nxt + np.float32(0.5)
         # Dropouts.
-        drop |= self._crop(self._uniform, h, w) < self.speckle_frac
-        drop |= self._crop(self._cuniform, h, w) < self.blob_frac
+        drop |= self._crop(self._random_drop, h, w)
         if fill is not None:
             drop |= self._crop(self._cuniform, h, w) > fill
         if cos_incidence is not None and self.grazing_cos > 0:
             drop |= cos_incidence < self._crop(self._uniform, h, w) * np.float32(self.grazing_cos)
-        out = np.rint(zn * np.float32(1000.0))
-        out[drop] = 0
-        return np.clip(out, 0, 65535).astype(np.uint16)
+        zn *= np.float32(1000.0)
+        zn += np.float32(0.5)  # round to the nearest mm on the cast below (values are >= 0 here)
+        zn[drop] = 0
+        np.clip(zn, 0, 65535, out=zn)
+        return zn.astype(np.uint16)

@@ -237,7 +237,7 @@ class Course:
         self.legs.append(Leg("event", name=name))
         return self
 
-    def sidestep(self, right_m: float, length_m: float, angle_deg: float = 35.0) -> "Course":
+    def sidestep(self, right_m: float, length_m: float, angle_deg: float = 60.0) -> "Course":
         """Swerve sideways by ``right_m`` (+ right), walk ``length_m`` parallel, come back."""
         th = math.radians(angle_deg)
         lat_turns = 2 * self.r * (1 - math.cos(th))  # two raised-cosine turns ~ two arcs
@@ -459,7 +459,9 @@ def build_hazards(seed: int, p: dict[str, Any]) -> Scene:
     course.walk(float(rng.uniform(1.5, 3.0)))
     for k, kind in enumerate(order):
         approach = float(rng.uniform(3.0, 5.0))
-        stop_at = float(rng.uniform(0.7, 1.6))  # distance from the body to the hazard when stopping
+        # Distance from the body to the hazard when stopping; under an overhang or next to a
+        # stairwell the swerve needs more room before the walker is clear of it.
+        stop_at = float(rng.uniform(1.3, 1.8) if kind in ("overhang", "stairs") else rng.uniform(0.7, 1.6))
         y_h = course.y + approach + stop_at + 0.1  # nearest face of the hazard (camera ~0.1 ahead of the body)
         hid = f"{kind}{k}"
         if kind == "box":
@@ -609,7 +611,7 @@ def build_street(seed: int, p: dict[str, Any]) -> Scene:
         else:
             # On the walking line: walk up to it, stop, step round.
             approach_to = y_next - course.y
-            stop_at = float(rng.uniform(0.8, 1.6))
+            stop_at = float(rng.uniform(1.3, 1.8) if kind == "overhang" else rng.uniform(0.8, 1.6))
             if approach_to - stop_at < 1.0:
                 y_next += 2.0
                 continue
@@ -640,14 +642,27 @@ def build_street(seed: int, p: dict[str, Any]) -> Scene:
             course.sidestep(side * lateral, size_y + stop_at + 0.4)
             y_next = course.y + float(rng.uniform(4, 8))
         k += 1
-    # Pedestrians coming the other way near the kerb side.
-    for j in range(int(p["n_people"])):
-        x = float(rng.uniform(0.7, x_kerb - 0.6))
-        person = Person(f"person{j}", [(x, block), (x, -3.0)], float(rng.uniform(0.9, 1.4)),
-                        float(rng.uniform(1.55, 1.9)), wait_s=float(rng.uniform(0, 30)), material=PERSON_MATERIALS[j % 3])
-        person.build(world)
-        people.append(person)
     course.walk(max(0.5, block - course.y - 0.8)).event("at_kerb").stop(1e4)
+    # Pedestrians coming the other way; they do not avoid the walker, so each one's start time is
+    # drawn until it never comes within 0.7 m of the walker's path (or the person is left out).
+    from services.capture.sim.motion import Walker
+
+    duration = float(p.get("_duration_s", 120.0))
+    probe = Walker(course.legs, duration, seed=seed, start_delay_s=1.0)
+    step = max(1, int(0.1 * 1000))
+    wx, wy, wt = probe.p_wc[::step, 0], probe.p_wc[::step, 1], probe.t[::step]
+    for j in range(int(p["n_people"])):
+        x = float(rng.uniform(0.5, x_kerb - 0.6))
+        v = float(rng.uniform(0.9, 1.4))
+        for _try in range(20):
+            wait = float(rng.uniform(0, max(1.0, duration - 10)))
+            py = block - np.clip((wt - wait) * v, 0, block + 3.0)
+            if np.min(np.hypot(wx - x, wy - py)) > 0.7:
+                person = Person(f"person{j}", [(x, block), (x, -3.0)], v, float(rng.uniform(1.55, 1.9)), wait_s=wait,
+                                loop=False, material=PERSON_MATERIALS[j % 3])
+                person.build(world)
+                people.append(person)
+                break
     return Scene("street", world, course.legs, (0.0, 0.0), 90.0, 1.0, people,
                  info={"sidewalk_width_m": walk_w, "x_kerb_m": x_kerb, "curb_m": curb})
 

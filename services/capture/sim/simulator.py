@@ -18,12 +18,12 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Iterator
 
 import numpy as np
 
-from services.capture.sim.motion import GRID_HZ, GaitParams, ImuModel, Walker
+from services.capture.sim.motion import GaitParams, ImuModel, Walker
 from services.capture.sim.render import D455_COLOR, WEBCAM, DepthNoise, Intrinsics, Renderer
 from services.capture.sim.scenarios import SCENARIOS, Scene
 from services.capture.sim.world import HazardSpec
@@ -150,8 +150,9 @@ def hazard_truth(h: HazardSpec, cam_xy: tuple[float, float], heading_rad: float,
     """Ground-truth map of one hazard relative to the camera and the walking direction.
 
     ``distance_m``: forward distance (along the walking direction, horizontal) from the camera to
-    the nearest point of the hazard; ``range_m``: horizontal Euclidean distance to it;
-    ``bearing_deg``: direction of that point (+ right of the walking direction);
+    the nearest point of the hazard (0 when beside or behind); ``range_m``: horizontal Euclidean
+    distance to it; ``bearing_deg``: direction of that point (+ right of the walking direction,
+    +-180 behind);
     ``ahead_m``: forward distance to the hazard inside the walking corridor (+-``corridor_width_m``/2
     around the walking line, forward >= 0), None when the corridor ahead misses it.
     """
@@ -180,7 +181,7 @@ def hazard_truth(h: HazardSpec, cam_xy: tuple[float, float], heading_rad: float,
         "subtype": h.subtype,
         "distance_m": round(float(max(fwd, 0.0)), 4),
         "range_m": round(float(math.hypot(dx, dy)), 4),
-        "bearing_deg": round(float(math.degrees(math.atan2(right, max(fwd, 1e-9)))) if math.hypot(dx, dy) > 1e-9 else 0.0, 3),
+        "bearing_deg": round(float(math.degrees(math.atan2(right, fwd))) if math.hypot(dx, dy) > 1e-9 else 0.0, 3),
         "height_m": round(float(h.height_m), 4),
         "ahead_m": None if ahead is None else round(float(ahead), 4),
         "in_view": bool(in_view),
@@ -188,10 +189,11 @@ def hazard_truth(h: HazardSpec, cam_xy: tuple[float, float], heading_rad: float,
 
 
 def _pitch_roll_deg(R_wc: np.ndarray) -> tuple[float, float]:
-    z_cam = R_wc[:, 2]  # optical axis in world
-    x_cam = R_wc[:, 0]
-    pitch = math.degrees(math.asin(np.clip(z_cam[2], -1, 1)))
-    roll = math.degrees(math.asin(np.clip(-x_cam[2], -1, 1)))  # right side down -> positive
+    """Pitch (+ up) and roll (+ right side down) of the camera w.r.t. gravity: the Z-Y-X Euler
+    angles of the head frame (x forward, y left, z up), i.e. what an IMU's gravity vector gives."""
+    R_h = R_wc @ np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # optical -> FLU axes
+    pitch = math.degrees(math.asin(float(np.clip(R_h[2, 0], -1, 1))))
+    roll = math.degrees(math.atan2(float(R_h[2, 1]), float(R_h[2, 2])))
     return pitch, roll
 
 

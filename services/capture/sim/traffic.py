@@ -14,7 +14,6 @@ occlusion-aware part from the label image (visible pixels vs. the vehicle's own 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -185,14 +184,25 @@ class Traffic:
             boxes: dict[str, Any] = {}
             occluded: dict[str, Any] = {}
             visible_px: dict[str, Any] = {}
+            visible_boxes: dict[str, Any] = {}
             for cam, T in poses.items():
+                visible_boxes[cam] = None
                 box = vehicle_box_px(v, T, intrinsics[cam], t_s)
                 boxes[cam] = box
                 occluded[cam] = None
                 visible_px[cam] = None
                 if box is not None and cam in counts:
-                    vis = int(sum(counts[cam][k] for k in obj_index.get(v.id, [])))
+                    ids = obj_index.get(v.id, [])
+                    vis = int(sum(counts[cam][k] for k in ids))
                     visible_px[cam] = vis
+                    if vis >= MIN_VISIBLE_PX:
+                        # Box of the pixels actually seen (what a detector can find), within the amodal box.
+                        x0, y0 = int(box[0]), int(box[1])
+                        sub = labels[cam][y0:int(box[3]) + 1, x0:int(box[2]) + 1]
+                        ys, xs = np.nonzero(np.isin(sub, ids))
+                        if len(xs):
+                            visible_boxes[cam] = [float(x0 + xs.min()), float(y0 + ys.min()),
+                                                  float(x0 + xs.max()), float(y0 + ys.max())]
                     r = self.renderers.get(cam)
                     if r is not None:
                         sil = r.silhouette_px(T, v.prims, box)
@@ -213,6 +223,7 @@ class Traffic:
                 "boxes_px": boxes,
                 "occluded": occluded,
                 "visible_px": visible_px,
+                "visible_boxes_px": visible_boxes,
                 "distance_along_road_m": round(float(ahead), 4),
                 "lateral_distance_m": round(float(v.y_m - cam_xyz[1]), 4),
                 "time_to_user_s": round(float(ahead / v.speed_mps), 4) if ahead > 0 and v.speed_mps > 0 else None,

@@ -26,7 +26,7 @@ uniform: the texture-poor failure case), ``stripes`` (road markings, hazard tape
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
@@ -110,7 +110,7 @@ def make_texture(kind: str, rng: np.random.Generator, size: int = TEXTURE_SIZE) 
     fine = _fft_noise(rng, n, 0.9, low_cut=4.0)
     if kind in ("bricks", "tiles", "slabs"):
         if kind == "bricks":
-            bw, bh, mortar = n / 4, n / 8, 3  # with 1 cm texels: 128 x 64 mm... scaled by texel_m
+            bw, bh, mortar = n / 8, n / 32, 2  # 64 x 16 texels: 256 x 64 mm bricks with 4 mm texels
         elif kind == "tiles":
             bw, bh, mortar = n / 8, n / 8, 2
         else:

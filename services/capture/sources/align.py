@@ -62,8 +62,9 @@ def align_depth_to_color(
     for off in (-HALF_PX, HALF_PX):
         xn = (us + np.float32(off - depth_intr.cx_px)) * np.float32(1.0 / depth_intr.fx_px)
         yn = (vs + np.float32(off - depth_intr.cy_px)) * np.float32(1.0 / depth_intr.fy_px)
-        p = np.stack([xn * z, yn * z, z])
-        q = rot @ p + tr[:, None]
+        px_, py_ = xn * z, yn * z
+        # Row by row rather than rot @ points: no BLAS threads fighting over busy cores.
+        q = [rot[i, 0] * px_ + rot[i, 1] * py_ + rot[i, 2] * z + tr[i] for i in range(3)]
         with np.errstate(divide="ignore", invalid="ignore"):
             xd, yd = _distort(q[0] / q[2], q[1] / q[2], color_intr)
         px = xd * color_intr.fx_px + color_intr.cx_px
@@ -73,26 +74,27 @@ def align_depth_to_color(
     ok = np.isfinite(x0) & np.isfinite(x1) & np.isfinite(y0) & np.isfinite(y1)
     ok &= (x0 >= 0) & (y0 >= 0) & (x1 < out_w) & (y1 < out_h)
     ok &= (x1 - x0 < MAX_FOOTPRINT_PX) & (y1 - y0 < MAX_FOOTPRINT_PX)
-    x0, x1, y0, y1, raw = x0[ok].astype(np.int64), x1[ok].astype(np.int64), y0[ok].astype(np.int64), \
-        y1[ok].astype(np.int64), raw[ok]
-    # Nearest wins: a plain assignment keeps one arbitrary writer per repeated index; the few
-    # writers that lost are then folded in with np.minimum.at (cheap: only the collisions).
+    x0, x1, y0, y1, raw = x0[ok].astype(np.int32), x1[ok].astype(np.int32), y0[ok].astype(np.int32), \
+        y1[ok].astype(np.int32), raw[ok]
+    # Nearest wins: out[idx] = min(out[idx], v) keeps one arbitrary writer per repeated index;
+    # the few writers that lost are then folded in with np.minimum.at (only the collisions).
     empty = np.iinfo(np.uint16).max
     out = np.full(out_h * out_w, empty, np.uint16)
     if raw.size:
-        span_x = int(max(0, (x1 - x0).max())) + 1
-        span_y = int(max(0, (y1 - y0).max())) + 1
-        layer = np.empty_like(out)
-        for dy in range(span_y):
-            for dx in range(span_x):
-                m = (x0 + dx <= x1) & (y0 + dy <= y1)
-                idx = (y0[m] + dy) * out_w + (x0[m] + dx)
-                vals = raw[m]
-                layer.fill(empty)
-                layer[idx] = vals
-                lost = layer[idx] != vals
+        wx, wy = x1 - x0, y1 - y0
+        base = y0 * out_w + x0
+        for dy in range(int(wy.max()) + 1):
+            for dx in range(int(wx.max()) + 1):
+                if dx == 0 and dy == 0:
+                    idx, vals = base, raw
+                else:
+                    sel = np.flatnonzero((wx >= dx) & (wy >= dy))
+                    if sel.size == 0:
+                        continue
+                    idx, vals = base[sel] + (dy * out_w + dx), raw[sel]
+                out[idx] = np.minimum(out[idx], vals)
+                lost = out[idx] > vals
                 if lost.any():
-                    np.minimum.at(layer, idx[lost], vals[lost])
-                np.minimum(out, layer, out=out)
+                    np.minimum.at(out, idx[lost], vals[lost])
     out[out == empty] = 0
     return out.reshape(out_h, out_w)

@@ -3,7 +3,8 @@
 Per the measured quirks (docs: shared notes/dependencies.md), the pipeline drops frame 0 with real
 time off and stalls in callback mode, and carries one motion sample per frameset, so the sensors
 are read directly: ``load_device(path)``, every sensor opened on one ``rs.frame_queue``, playback
-with real time off (as fast as read) and paced here on the frame stamps when ``realtime``.
+with real time off (as fast as read) and paced here on the frame stamps when ``realtime``; the sensors
+are started while the playback is paused, else the first frames of the later sensors are lost.
 A drain thread copies frames out of librealsense at once and pauses the playback while the
 consumer is behind (a small or full frame_queue stalls the playback). Depth is aligned to colour
 with :func:`align_depth_to_color` (the frames come one by one, not as a frameset).
@@ -37,12 +38,20 @@ RESUME_FRAMES = 4
 POLL_S = 0.02
 #: The playback is over when it says stopped and nothing arrived for this long.
 END_GRACE_S = 0.3
+#: In real time, a frame later than this is skipped (as a camera would drop it) rather than
+#: published ever later; the IMU samples go with the next frame. Three frames at 30 Hz.
+MAX_LATE_S = 0.1
 #: Pair a colour frame with a depth frame at most this far apart in time (more is "no depth").
 MAX_PAIR_DT_MS = 100.0
 
 
+#: _read_one's answer for a frame skipped as late (distinct from None, the end of the stream).
+_SKIPPED = object()
+
+
 class BagSource(Source):
     name = "bag"
+    reopenable = False
 
     def __init__(self, path: str | Path, realtime: bool = True, loop: bool = False,
                  stop: threading.Event | None = None, speed: float = 1.0):
@@ -75,6 +84,7 @@ class BagSource(Source):
         self.pairer = ImuPairer()
         self.loops = 0
         self.drain_errors = 0
+        self.late_skipped = 0
 
     # -- open / close ---------------------------------------------------------------------------
     def open(self) -> None:
@@ -122,8 +132,13 @@ class BagSource(Source):
         self._drain_stop.clear()
         for s in self._sensors:
             s.open(s.get_stream_profiles())
+        # The playback starts reading with the first sensor started, and drops what a sensor not yet
+        # started would get (frame 0 of the colour, the first motion samples: measured); so all
+        # sensors are started while paused.
+        self._playback.pause()
         for s in self._sensors:
             s.start(self._queue)
+        self._playback.resume()
         self._drain_thread = threading.Thread(target=self._drain, name="bag-drain", daemon=True)
         self._drain_thread.start()
         log.info("bag %s: streams %s, duration %s, %s", self.path.name,
@@ -221,13 +236,19 @@ class BagSource(Source):
 
     # -- read -----------------------------------------------------------------------------------
     def read(self) -> Frame | None:
+        while not self.stop.is_set():
+            frame = self._read_one()
+            if frame is not _SKIPPED:
+                return frame
+        return None
+
+    def _read_one(self):
         primary = "color" if self.has_color else "depth"
         while not self.stop.is_set():
             item = self._pop()
             if item is None:
-                flushed = self._flush()
-                if flushed is not None:
-                    return flushed
+                if self._pending_color is not None:
+                    return self._flush()
                 if self.loop and not self.stop.is_set():
                     self.loops += 1
                     log.info("bag %s: end, looping (%d)", self.path.name, self.loops)
@@ -247,20 +268,20 @@ class BagSource(Source):
             elif kind == "depth":
                 self._last_depth = (ts, data)
                 if primary == "depth":
-                    return self._make(ts, None, data)
+                    return self._made(ts, None, data)
                 if self._pending_color is not None:
                     cts, color = self._pending_color
                     self._pending_color = None
-                    return self._make(cts, color, data)
+                    return self._made(cts, color, data)
             elif kind == "color":
                 if not self.has_depth:
-                    return self._make(ts, data, None)
+                    return self._made(ts, data, None)
                 if self._last_depth is not None and abs(self._last_depth[0] - ts) <= MAX_PAIR_DT_MS:
-                    return self._make(ts, data, self._last_depth[1])
+                    return self._made(ts, data, self._last_depth[1])
                 if self._pending_color is not None:  # the previous colour never got a depth
                     pts, pcolor = self._pending_color
                     self._pending_color = (ts, data)
-                    return self._make(pts, pcolor, self._nearest_depth(pts))
+                    return self._made(pts, pcolor, self._nearest_depth(pts))
                 self._pending_color = (ts, data)
         return None
 
@@ -269,16 +290,27 @@ class BagSource(Source):
             return self._last_depth[1]
         return None
 
-    def _flush(self) -> Frame | None:
-        if self._pending_color is None:
-            return None
+    def _flush(self):
         ts, color = self._pending_color
         self._pending_color = None
-        return self._make(ts, color, self._nearest_depth(ts))
+        return self._made(ts, color, self._nearest_depth(ts))
 
-    def _make(self, ts_ms: float, color: np.ndarray | None, depth: np.ndarray | None) -> Frame:
+    def _made(self, ts_ms, color, depth):
+        frame = self._make(ts_ms, color, depth)
+        return _SKIPPED if frame is None else frame
+
+    def stats(self) -> dict[str, int]:
+        return {"late_skipped": self.late_skipped, "drain_errors": self.drain_errors}
+
+    def _make(self, ts_ms: float, color: np.ndarray | None, depth: np.ndarray | None) -> Frame | None:
         stamp_ns = self.stamps(ts_ms)
-        self.pacer.wait(stamp_ns)
+        if self.pacer.wait(stamp_ns) > MAX_LATE_S:
+            self.late_skipped += 1
+            self._seq += 1  # the gap in seq tells consumers a frame was dropped
+            if self.late_skipped == 1 or self.late_skipped % 100 == 0:
+                log.warning("bag %s: behind real time, skipped %d late frame(s) (use --no-realtime for every frame)",
+                            self.path.name, self.late_skipped)
+            return None
         aligned = None
         if depth is not None:
             if color is not None and self.depth_to_color is not None:

@@ -119,6 +119,8 @@ class Source:
     side_cameras: tuple[str, ...] = ()
     #: True when the stream has an IMU; known after open().
     has_imu = False
+    #: A device worth reopening when lost; a file that fails to open fails for good.
+    reopenable = True
 
     def open(self) -> None:
         """Open the device or file (DeviceError when it cannot)."""
@@ -143,16 +145,19 @@ class Pacer:
     def reset(self) -> None:
         self._t0_wall = self._t0_stamp = None
 
-    def wait(self, stamp_ns: int) -> None:
+    def wait(self, stamp_ns: int) -> float:
+        """Sleep until the frame is due; returns how late it is (s, 0 when on time)."""
         if not self.realtime:
-            return
+            return 0.0
         now = time.monotonic()
         if self._t0_wall is None or self._t0_stamp is None or stamp_ns < self._t0_stamp:
             self._t0_wall, self._t0_stamp = now, stamp_ns
-            return
+            return 0.0
         delay = self._t0_wall + (stamp_ns - self._t0_stamp) / 1e9 / self.speed - now
         if delay > 0:
             self.stop.wait(delay)
+            return 0.0
+        return -delay
 
 
 class StampMapper:
@@ -201,6 +206,8 @@ class Reopener:
             except FrameError:
                 raise
             except DeviceError as exc:
+                if not getattr(self.source, "reopenable", True):
+                    raise
                 log.error("%s: cannot open (%s); retrying in %.1f s", self.source.name, exc, backoff)
                 self.on_state("error", f"{self.source.name}: {exc}; retrying")
                 self.stop.wait(backoff)
@@ -217,6 +224,8 @@ class Reopener:
             except FrameError:
                 raise
             except DeviceError as exc:
+                if not getattr(self.source, "reopenable", True):
+                    raise
                 log.error("%s: device lost (%s); reopening", self.source.name, exc)
                 self.on_state("error", f"{self.source.name} lost: {exc}; reopening")
                 self.source.close()

@@ -33,6 +33,7 @@ def _truth_dict(truth) -> dict | None:
 
 class SimSource(Source):
     name = "sim"
+    reopenable = False
     side_cameras = SIDE_CAMERAS
 
     def __init__(self, scenario: str, seed: int = 0, duration_s: float = 60.0, realtime: bool = True,

@@ -34,6 +34,7 @@ class WebcamSource(Source):
         self.spec = str(spec)
         self.camera = camera
         self.name = f"webcam:{camera}"
+        self.reopenable = is_device(self.spec)  # a video file that fails, fails for good
         self.width, self.height = width, height
         self.hfov_deg = hfov_deg
         self.loop = loop
