@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import multiprocessing as mp
 import sys
 import time
@@ -27,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from services.odometry.config import METHODS, OdometryConfig  # noqa: E402
-from services.odometry.evaluate import SUMMARY_COLUMNS, metrics, run, table  # noqa: E402
+from services.odometry.evaluate import metrics, run, table  # noqa: E402
 
 #: (scenario, duration_s): just over 50 m of walking each (51 m at the sim's 1.1 m/s), except
 #: "stops", whose route is short walks between long stands (its point is standing still: 80 s,

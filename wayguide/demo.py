@@ -51,7 +51,7 @@ def make_recording(out_dir: Path, scenario: str, seed: int, duration_s: float) -
         log.info("demo: using the existing recording %s", path)
         return path
     print(f"simulating a {duration_s:.0f} s '{scenario}' walk (seed {seed}) ...", flush=True)
-    return write_recording(scenario, seed, duration_s, out_dir, side_cameras=True)
+    return write_recording(scenario, seed, duration_s, out_dir, side_cameras=True, compress=True)
 
 
 def overlay_real_frame(out_dir: Path) -> Path | None:

@@ -130,18 +130,27 @@ def test_reopener_reopens_with_backoff(monkeypatch):
     assert states == ["ok", "error", "error", "ok"]
 
 
-def test_db3_in_real_time_skips_frames_it_is_too_late_for(db3):
+def test_db3_in_real_time_skips_frames_it_is_too_late_for(tmp_path):
     import time
 
-    src = BagSource(db3, realtime=True)
+    n = 45  # 1.5 s at 30 Hz
+    path = write_synthetic_db3(tmp_path / "rt.db3", SyntheticSpec(frames=n))
+    src = BagSource(path, realtime=True)
     src.open()
     try:
-        first = src.read()
+        frames = [src.read()]
         time.sleep(0.25)  # a stalled consumer: ~7 frame periods
-        nxt = src.read()
+        while (f := src.read()) is not None:
+            frames.append(f)
     finally:
         src.close()
-    assert first.seq == 0
-    assert nxt is not None and nxt.seq > 2 and src.late_skipped == nxt.seq - 1
-    assert nxt.imu, "the IMU samples of skipped frames go with the next frame"
-    assert len(nxt.imu) >= (nxt.seq - 1) * (200 // 30)
+    seqs = [f.seq for f in frames]
+    assert seqs[0] == 0 and seqs == sorted(seqs) and seqs[-1] <= n - 1
+    assert src.late_skipped >= 3, "the frames due while the consumer stalled are skipped"
+    assert len(frames) + src.late_skipped == n, "every frame is either published or counted as skipped"
+    assert seqs[1] > 1, "a gap in seq shows the skip"
+    # the IMU samples of skipped frames go with the next published frame: no gap in the stream
+    # (samples every 5 ms, 8.3 ms between the last of one frame and the first of the next)
+    stamps = [s[0] for f in frames for s in f.imu]
+    assert len(stamps) > (seqs[-1] - 1) * (200 // 30)
+    assert max(np.diff(stamps)) < 10e6

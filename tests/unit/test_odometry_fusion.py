@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 
-from services.odometry import pose as se3
 from services.odometry.config import OdometryConfig
 from services.odometry.fusion import DistanceMeter, Odometer
 from services.odometry.synth import default_intrinsics

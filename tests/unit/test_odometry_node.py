@@ -1,7 +1,5 @@
 """The odometry node on the FakeBus: pairs frames, publishes poses, survives bad input."""
 
-import math
-
 import numpy as np
 import pytest
 

@@ -80,6 +80,9 @@ def look_pose(x_m: float, y_m: float, z_m: float, heading_deg: float = 90.0, pit
     return T
 
 
+#: Farther hits are treated as the horizon (nothing hit).
+FAR_M = 500.0
+
 #: Sky colour gradient (BGR) from the horizon to the zenith.
 SKY_HORIZON_BGR = np.array([235.0, 215.0, 195.0], np.float32)
 SKY_ZENITH_BGR = np.array([215.0, 160.0, 110.0], np.float32)
@@ -240,6 +243,11 @@ class Renderer:
                 m = t < tb
                 np.copyto(tb, t, where=m)
                 np.copyto(lab[win], np.int16(i + 1), where=m)
+        # Grazing hits of infinite planes kilometres away count as the horizon (sky); it also keeps
+        # texture coordinates inside int32.
+        far = tbest > FAR_M
+        tbest[far] = np.inf
+        lab[far] = 0
         self.last_rects = rects
         return tbest, lab, (dx, dy, dz)
 
