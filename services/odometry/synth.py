@@ -7,6 +7,7 @@ method recovers a known camera motion.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -27,6 +28,7 @@ class Plane:
     extent: tuple[float, float, float, float] | None = None  # (u0, u1, v0, v1) in-plane bounds, metres
 
 
+@lru_cache(maxsize=32)
 def make_texture(seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     tex = np.zeros((TEXTURE_SIZE, TEXTURE_SIZE), np.float32)
@@ -52,7 +54,7 @@ class Scene:
     def __init__(self, planes: list[Plane], intr: Intrinsics):
         self.planes = planes
         self.intr = intr
-        self.textures = {p.texture_seed: make_texture(p.texture_seed) for p in planes}
+        self.textures = {p.texture_seed: make_texture(p.texture_seed) for p in planes}  # cached, read-only
         v, u = np.mgrid[0:intr.height, 0:intr.width].astype(np.float64)
         self.rays = np.dstack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)]).reshape(-1, 3)
 

@@ -75,3 +75,24 @@ def test_link_network_outsider_gets_no_session(stack, docker_client):
         assert wait_exit(c, 60) == 0
         out = c.logs().decode(errors="replace")
         assert "REFUSED" in out and "OPENED" not in out, f"{endpoint}: {out[-800:]}"
+
+
+def test_image_carries_every_service_and_the_model(docker_client, image):
+    """The image imports every service node (a dependency missing from pyproject shows here, not as
+    a restart loop) and carries the crossroad model; it runs as the non-root user."""
+    code = ("import importlib, importlib.resources as r, os, shutil\n"
+            "mods = ['services.capture.node', 'services.odometry.node', 'services.obstacles.node',\n"
+            "        'services.crossroad.node', 'services.voice.node', 'wayguide.deploy']\n"
+            "bad = []\n"
+            "for m in mods:\n"
+            "    try:\n"
+            "        importlib.import_module(m)\n"
+            "    except ModuleNotFoundError as e:\n"
+            "        bad.append(f'{m}: {e}')\n"
+            "models = [p.name for p in r.files('services.crossroad').joinpath('models').iterdir()]\n"
+            "print('BAD', bad); print('MODELS', models); print('UID', os.getuid())\n"
+            "print('ESPEAK', bool(shutil.which('espeak-ng')))\n")
+    out = docker_client.containers.run(image, ["-c", code], entrypoint=["python"], remove=True).decode()
+    assert "BAD []" in out, out
+    assert "yolox_nano.onnx" in out, out
+    assert "UID 1000" in out and "ESPEAK True" in out, out

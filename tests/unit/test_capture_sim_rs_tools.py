@@ -83,3 +83,30 @@ def test_topic_stats_rate_and_schema_check():
     assert rows["wayguide/wg0/camera/state"]["count"] == 3
     assert rows["wayguide/wg0/camera/state"]["schema"] == "CameraState v1"
     assert "expected CameraControl" in rows["wayguide/wg0/camera/control"]["schema"]
+
+
+def test_realsense_lost_camera_is_a_device_error_for_the_reopener():
+    import pyrealsense2 as rs
+
+    from services.capture.sources.realsense import RealSenseSource
+    from wayguide.errors import DeviceError
+
+    class Unplugged:
+        def try_wait_for_frames(self, timeout_ms):
+            raise RuntimeError("Frame didn't arrive within 2000")
+
+        def stop(self):
+            pass
+
+    class Silent(Unplugged):
+        def try_wait_for_frames(self, timeout_ms):
+            return False, None
+
+    src = RealSenseSource()
+    src.rs = rs
+    for pipe, text in ((Unplugged(), "read failed"), (Silent(), "no frame for")):
+        src._pipe = pipe
+        with pytest.raises(DeviceError, match=text):
+            src.read()
+    src.close()
+    assert src._pipe is None

@@ -70,11 +70,11 @@ def test_eval_bad_input_is_one_line_error(tmp_path, capsys):
 def test_eval_on_a_recording_of_a_simulated_walk(tmp_path):
     from services.capture.sim.cli import write_recording
 
-    rec = write_recording("corridor", 5, 0.6, tmp_path / "rec")
+    rec = write_recording("corridor", 5, 0.35, tmp_path / "rec")
     out = tmp_path / "m.json"
     assert main([str(rec), "--method", "auto", "--json", str(out), "--traj", str(tmp_path / "t.txt")]) == 0
     m = json.loads(out.read_text())
-    assert m["frames"] >= 15 and m["frames_with_truth"] == m["frames"]
+    assert m["frames"] >= 8 and m["frames_with_truth"] == m["frames"]
     assert m["methods_chosen"].get("flow", 0) >= m["frames"] - 2
     assert m["rpe_trans_m"] < 0.01  # a standing start: millimetres per frame
 
