@@ -83,8 +83,24 @@ def align_depth_to_color(depth_m: np.ndarray, d_intr, c_intr, rot: np.ndarray, t
     return out
 
 
+#: Playback of a one-frame bag sometimes delivers a stream's frame before its sensor started
+#: (seen under heavy load): the bag is opened again, up to this many times.
+BAG_ATTEMPTS = 3
+
+
 def read_bag(path: Path):
     """(color_bgr, depth aligned to colour in metres, colour Intrinsics) of the first frames."""
+    last: RecordingError | None = None
+    for attempt in range(BAG_ATTEMPTS):
+        try:
+            return _read_bag_once(path)
+        except RecordingError as exc:
+            last = exc
+            log.warning("bag %s, attempt %d of %d: %s", path, attempt + 1, BAG_ATTEMPTS, exc)
+    raise last
+
+
+def _read_bag_once(path: Path):
     try:
         import pyrealsense2 as rs
     except ImportError as exc:
@@ -275,7 +291,15 @@ def _run_mcap(path: Path, runner: Runner, scorer: Scorer) -> None:
     pending: dict[int, FrameResult] = {}
     truths: dict[int, list] = {}
     color = None
+    held = None  # a depth frame waits until its frame's info and IMU (recorded after it) are in
     bad = 0
+
+    def process(msg, col) -> None:
+        if runner.det is None:
+            log.warning("depth frame %d before any camera info: skipped", msg.header.seq)
+            return
+        pending[msg.header.seq] = runner.frame(images.depth_m(msg), msg.header.stamp_ns, col)
+
     for rec in read_recording(path):
         try:
             _, suffix = split_key(rec.key)
@@ -298,17 +322,120 @@ def _run_mcap(path: Path, runner: Runner, scorer: Scorer) -> None:
         elif suffix == "camera/front/color":
             color = images.color_array(msg)
         elif suffix == "camera/front/depth":
-            res = runner.frame(images.depth_m(msg), msg.header.stamp_ns, color)
-            pending[msg.header.seq] = res
+            if held is not None:
+                process(*held)
+            held = (msg, color)
         elif suffix == "sim/truth":
             truths[msg.header.seq] = msg.hazards
+        for seq in [s for s in pending if s in truths]:
+            scorer.add(pending.pop(seq), truths.pop(seq), seq)
+    if held is not None:
+        process(*held)
         for seq in [s for s in pending if s in truths]:
             scorer.add(pending.pop(seq), truths.pop(seq), seq)
     if bad:
         log.warning("%d malformed messages skipped", bad)
 
 
-def _run_sim(spec: str, runner: Runner, scorer: Scorer) -> None:
+class LabelTruth:
+    """What the simulator's label image says is really there, per sector (precision, clear frames).
+
+    SimTruth lists the course's hazards but not everything that stands in the way (side walls of
+    an indoor course, the posts of an overhang, facades): a report of those is not false. From the
+    label image and the true depth: "raised" = any non-floor primitive below head height, "drop"
+    = floor surface more than DROP_MIN_M below the ground the user stands on; per sector the
+    nearest horizontal distance (the service's sector definition).
+    """
+
+    DROP_MIN_M = 0.05
+    STEP_PX = 4
+
+    def __init__(self, sim, cfg: ObstaclesConfig) -> None:
+        self.cfg = cfg
+        self.tags = np.array(["none"] + [p.tag for p in sim.world.prims])
+        k = sim.true_intrinsics["front"]
+        self.k = k
+        v, u = np.mgrid[0:k.height:self.STEP_PX, 0:k.width:self.STEP_PX]
+        self.u, self.v = u.ravel(), v.ravel()
+        self.frames = 0
+        self.clear_ahead = 0
+        self.false_ahead = 0
+        self.rep = {"ahead": [0, 0], "side": [0, 0]}
+
+    def truth(self, fr) -> dict[str, dict[str, float]]:
+        from services.obstacles.hazards import _sector_of
+
+        t = fr.truth
+        x, y, z, w = t["orientation_xyzw"]
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        cam = np.asarray(t["position_m"], float)
+        ground = cam[2] - t["camera_height_m"]
+        d = fr.depth_true_m[self.v, self.u].astype(np.float64)
+        lab = fr.labels[self.v, self.u]
+        ok = d > 0
+        k = self.k
+        pc = np.stack([(self.u[ok] - k.cx_px) / k.fx_px * d[ok], (self.v[ok] - k.cy_px) / k.fy_px * d[ok], d[ok]], 1)
+        pw = pc @ R.T + cam
+        tags = self.tags[lab[ok]]
+        up_c = R.T @ np.array([0.0, 0.0, 1.0])
+        from services.obstacles.classify import floor_axes
+
+        fwd_c, right_c = floor_axes(up_c)
+        fwd, right = (R @ fwd_c)[:2], (R @ right_c)[:2]
+        fwd, right = fwd / np.linalg.norm(fwd), right / np.linalg.norm(right)
+        rel = pw[:, :2] - cam[:2]
+        f, l = rel @ fwd, rel @ right
+        hz = np.hypot(f, l)
+        hgt = pw[:, 2] - ground
+        head = self.cfg.user_height_m + self.cfg.head_margin_m
+        raised = ~np.isin(tags, ("floor", "ceiling", "sky")) & (hgt < head) & (f > 0)
+        drop = np.isin(tags, ("floor", "stairs")) & (hgt < -self.DROP_MIN_M) & (f > 0)
+        out: dict[str, dict[str, float]] = {"raised": {}, "drop": {}}
+        for sector, m in _sector_of(l, self.cfg).items():
+            for name, sel in (("raised", raised), ("drop", drop)):
+                mm = m & sel
+                if mm.sum() >= 3:
+                    out[name][sector] = float(np.percentile(hz[mm], 1))
+        return out
+
+    def add(self, result: FrameResult, fr) -> None:
+        tr = self.truth(fr)
+        self.frames += 1
+        reach = self.cfg.max_hazard_distance_m
+        ahead_busy = any(tr[g].get("ahead", 1e9) <= reach + 0.5 for g in ("raised", "drop"))
+        ahead_rep = [h for h in result.hazards if h.sector == "ahead"]
+        if not ahead_busy:
+            self.clear_ahead += 1
+            self.false_ahead += int(bool(ahead_rep))
+        for h in result.hazards:
+            grp = GROUP[h.kind]
+            ok = False
+            if grp == "raised":
+                dt = tr["raised"].get(h.sector)
+                ok = dt is not None and abs(h.distance_m - dt) <= max(MATCH_ABS_M, MATCH_REL * dt)
+            elif grp == "drop":
+                dt = tr["drop"].get(h.sector)  # the nearest lower point lies beyond the edge
+                ok = dt is not None and h.distance_m <= dt + MATCH_ABS_M
+            else:  # unknown: true when something is really there (or nothing could be seen)
+                ok = result.status != "ok" or h.sector in tr["raised"] or h.sector in tr["drop"]
+            r = self.rep["ahead" if h.sector == "ahead" else "side"]
+            r[0] += 1
+            r[1] += int(ok)
+
+    def summary(self) -> dict:
+        pct = lambda a, b: round(100.0 * a / b, 2) if b else None  # noqa: E731
+        return {"label_truth": {
+            "precision_ahead_pct": pct(self.rep["ahead"][1], self.rep["ahead"][0]),
+            "precision_side_pct": pct(self.rep["side"][1], self.rep["side"][0]),
+            "reports_ahead": self.rep["ahead"][0], "reports_side": self.rep["side"][0],
+            "clear_ahead_frames": self.clear_ahead,
+            "false_hazard_frames_pct": pct(self.false_ahead, self.clear_ahead),
+        }}
+
+
+def _run_sim(spec: str, runner: Runner, scorer: Scorer) -> dict:
     from services.capture.sim import Simulator
 
     parts = spec.split(":")
@@ -318,19 +445,23 @@ def _run_sim(spec: str, runner: Runner, scorer: Scorer) -> None:
     sim = Simulator(scenario, seed, duration)
     k = sim.intrinsics["front"]
     runner.intrinsics(Intrinsics(k.width, k.height, k.fx_px, k.fy_px, k.cx_px, k.cy_px))
-    for fr in sim.frames():
+    labels = LabelTruth(sim, runner.cfg)
+    for fr in sim.frames(keep_labels=True):
         if fr.imu:
             runner.att.update([s[0] for s in fr.imu], [s[1] for s in fr.imu], [s[2] for s in fr.imu])
         res = runner.frame(fr.depth_mm.astype(np.float32) * np.float32(sim.depth_units_m), fr.stamp_ns, fr.color_bgr)
         scorer.add(res, fr.truth.get("hazards", []), fr.seq)
+        labels.add(res, fr)
+    return labels.summary()
 
 
 def evaluate(source: str, cfg: ObstaclesConfig, camera_height_m: float | None = None) -> tuple[dict, Runner]:
     scorer = Scorer()
     calibrated = camera_height_m is not None
     runner = Runner(cfg, camera_height_m, calibrated)
+    extra: dict = {}
     if source.startswith("sim:"):
-        _run_sim(source, runner, scorer)
+        extra = _run_sim(source, runner, scorer)
     else:
         path = Path(source)
         if not path.is_file():
@@ -345,6 +476,7 @@ def evaluate(source: str, cfg: ObstaclesConfig, camera_height_m: float | None = 
         raise InputError(f"obstacles eval: {source} holds no front depth frames")
     t = np.array(runner.times_ms)
     out = scorer.summary()
+    out.update(extra)
     out.update({
         "source": source,
         "frames": len(t),

@@ -39,6 +39,8 @@ FRAME_ID = "odom"
 PAIR_WINDOW = 5
 #: IMU samples kept while waiting for frames (about 5 s at 400 Hz).
 IMU_QUEUE = 2000
+#: Frame stamps going back by more than this restart the odometry (a looped replay).
+TIME_JUMP_BACK_NS = 500_000_000
 #: No frame for this long: the heartbeat says degraded.
 FRAME_TIMEOUT_S = 1.0
 
@@ -159,7 +161,12 @@ class OdometryNode:
             log.error("odometry: frame %d: expected %dx%d colour and depth (camera info), got %s and %s",
                       color_msg.header.seq, info.width, info.height, color.shape, depth.shape)
             return None
-        if self.odo is None or (self.odo.intr.width, self.odo.intr.fx) != (info.width, info.fx_px):
+        went_back = self.odo is not None and self.odo.prev_stamp_ns is not None and \
+            stamp < self.odo.prev_stamp_ns - TIME_JUMP_BACK_NS
+        if went_back:  # a replay looped or the camera restarted: start a new odometry frame
+            self.counters["restarts"] += 1
+            log.warning("odometry: frame time went back by %.1f s: restarting", (self.odo.prev_stamp_ns - stamp) * 1e-9)
+        if went_back or self.odo is None or (self.odo.intr.width, self.odo.intr.fx) != (info.width, info.fx_px):
             intr = Intrinsics(info.width, info.height, info.fx_px, info.fy_px, info.cx_px, info.cy_px)
             self.odo = Odometer(intr, self.cfg)
             log.info("odometry: started with %s, method %s", intr, self.cfg.method)

@@ -47,3 +47,37 @@ def test_overlay_draws_floor_and_hazard(tmp_path):
     img = cv2.imread(str(p))
     assert (img[400, 320] != 128).any()  # floor tinted
     assert img[:, :, 2].max() > 200  # red obstacle outline / tint present
+
+
+def test_mcap_recording_is_scored_against_sim_truth(tmp_path):
+    from schemas import images as im
+    from schemas.messages import CameraInfo, ImuBatch, SimTruth
+    from services.capture.recording import RecordingWriter
+    from services.obstacles.synth import accel_at_rest
+    from wayguide.node import header
+
+    T = camera_pose(0, 0, 1.6, 0, 35, 2)
+    raw = np.round(render_depth(Scene(boxes=[(-0.2, 0.2, 2.0, 2.3, 0, 0.4)]), T) * 1000).astype(np.uint16)
+    g = D455_640
+    path = tmp_path / "walk.mcap"
+    w = RecordingWriter(path)
+    a = accel_at_rest(T).tolist()
+    truth = [{"id": "box0", "kind": "obstacle", "subtype": "box", "distance_m": 2.0, "range_m": 2.0,
+              "bearing_deg": 0.0, "height_m": 0.4, "ahead_m": 2.0, "in_view": True}]
+    for k in range(5):
+        stamp = 1_000_000_000 + k * 33_333_333
+        dev = "wayguide/wg0/"
+        # Recorded in the simulator's order: depth before the frame's info and IMU.
+        w.write(dev + "camera/front/depth", im.depth_msg(header(k, "camera_front", stamp), raw, 0.001).encode(), stamp)
+        w.write(dev + "camera/front/info", CameraInfo(header(k, "camera_front", stamp), "front", g.width, g.height,
+                                                      g.fx, g.fy, g.cx, g.cy).encode(), stamp)
+        w.write(dev + "camera/front/imu", ImuBatch(header(k, "imu", stamp), [stamp], [a], [[0.0, 0, 0]]).encode(), stamp)
+        w.write(dev + "sim/truth", SimTruth(header(k, "world", stamp), "test", [0, 0, 1.6], [0, 0, 0, 1], 0.0,
+                                            truth).encode(), stamp)
+    w.close()
+    out, _ = evaluate.evaluate(str(path), ObstaclesConfig(), camera_height_m=1.6)
+    assert out["frames"] == 5  # the first depth frame waits for the camera info recorded after it
+    assert out["frames_expected"]["box"] == 5
+    assert out["recall"]["box"] == 80.0  # the tracker raises it on its second frame
+    assert out["distance_error_median_m"]["box"] < 0.05
+    assert "ms_per_frame_median" in out and "false_hazard_frames_pct" in out
