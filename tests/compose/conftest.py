@@ -231,11 +231,11 @@ class Stack:
             time.sleep(0.2)
         raise AssertionError(f"observer did not start: {c.logs()[-2000:]!r}")
 
-    def replay(self, recording_name: str, speed: float = 1.0):
+    def replay(self, recording_name: str, speed: float = 1.0, start_delay_s: float = 0.5):
         """capture itself, replaying a recording (side cameras only while crossroad enables them);
         it exits when the file ends."""
         return self.one_off("capture", ["capture", "--source", "replay", "--file", f"/recordings/{recording_name}",
-                                        "--speed", str(speed), "--start-delay", "0.5"])
+                                        "--speed", str(speed), "--start-delay", f"{start_delay_s:.2f}"])
 
 
 def observed(container) -> list[dict]:
