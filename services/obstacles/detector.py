@@ -165,7 +165,7 @@ class ObstacleDetector:
         self.frames += 1
         if depth_m.shape != (self.intr.height, self.intr.width):
             raise ValueError(f"depth: expected {self.intr.height}x{self.intr.width}, got {depth_m.shape}")
-        cells = cl.downsample_depth(depth_m, cfg.grid_step_px)
+        cells = cl.remove_flying(cl.downsample_depth(depth_m, cfg.grid_step_px))
         t1 = time.perf_counter()
         flags = []
         imu_state = "ok"

@@ -275,16 +275,12 @@ def test_walk_to_a_crossing(services, walk):
     warnings = said(lines, category="obstacle")
     assert warnings, "voice must warn of at least one hazard (the kerb) on the walk"
 
-    # waits on crossroad + voice
-    waits, crosses = said(lines, "wait"), said(lines, "cross now")
-    assert waits, "the crossing assistant must say WAIT at the kerb while traffic passes"
-    assert crosses, "the crossing assistant must say CROSS once the gap opens"
-    assert waits[0][0] < crosses[0][0], f"WAIT must come before CROSS: {waits[:3]} / {crosses[:3]}"
-    gap_opens = events["crossing_start"] - GAP_LEAD_S
-    assert crosses[0][0] >= gap_opens - CROSS_EARLY_SLACK_S, (
-        f"CROSS said {gap_opens - crosses[0][0]:.1f} s before the gap opened: {crosses[0]}")
-    if "far_kerb" in events:  # no CROSS after the far kerb is reached (nothing to cross any more)
-        assert all(t < events["far_kerb"] for t, _ in crosses), crosses
+    # waits on odometry: distance walked vs truth
+    pose, truth = last_msg(lines, "/odometry/pose"), last_msg(lines, "/sim/truth")
+    assert pose is not None, "odometry must publish poses during the walk"
+    true_m = truth["distance_walked_m"]
+    assert abs(pose["distance_m"] - true_m) <= DISTANCE_REL_TOL * true_m + DISTANCE_ABS_TOL_M, (
+        f"odometry walked {pose['distance_m']:.2f} m, truth {true_m:.2f} m")
 
     # capture sent every front frame, and every small per-frame message (sim/truth) reached a
     # subscriber on the same headset: the bus must not drop small messages under image load.
@@ -295,12 +291,17 @@ def test_walk_to_a_crossing(services, walk):
         f"the headset bus dropped {walk.counts['sim/truth'] - truth} of {walk.counts['sim/truth']} sim/truth "
         f"messages between two local processes (zenoh's default congestion control drops under load)")
 
-    # waits on odometry: distance walked vs truth
-    pose, truth = last_msg(lines, "/odometry/pose"), last_msg(lines, "/sim/truth")
-    assert pose is not None, "odometry must publish poses during the walk"
-    true_m = truth["distance_walked_m"]
-    assert abs(pose["distance_m"] - true_m) <= DISTANCE_REL_TOL * true_m + DISTANCE_ABS_TOL_M, (
-        f"odometry walked {pose['distance_m']:.2f} m, truth {true_m:.2f} m")
+    # waits on crossroad + voice
+    # crossroad's requests carry the decision as their category ("wait", "cross"; services/crossroad/speech.py)
+    waits, crosses = said(lines, category="wait"), said(lines, category="cross")
+    assert waits, "the crossing assistant must say WAIT at the kerb while traffic passes"
+    assert crosses, "the crossing assistant must say CROSS once the gap opens"
+    assert waits[0][0] < crosses[0][0], f"WAIT must come before CROSS: {waits[:3]} / {crosses[:3]}"
+    gap_opens = events["crossing_start"] - GAP_LEAD_S
+    assert crosses[0][0] >= gap_opens - CROSS_EARLY_SLACK_S, (
+        f"CROSS said {gap_opens - crosses[0][0]:.1f} s before the gap opened: {crosses[0]}")
+    if "far_kerb" in events:  # no CROSS after the far kerb is reached (nothing to cross any more)
+        assert all(t < events["far_kerb"] for t, _ in crosses), crosses
 
 
 def test_link_cut_mid_walk(services, walk):
@@ -323,7 +324,8 @@ def test_link_cut_mid_walk(services, walk):
     back = [(t, s) for t, s in said(lines, "crossing assistant is back") if t >= t_back]
     assert back, "when the link returns the headset must say the crossing assistant is back"
     assert back[0][0] - t_back <= RECOVER_WITHIN_S, f"back {back[0][0] - t_back:.1f} s after the link"
-    crosses_offline = [(t, s) for t, s in said(lines, "cross now") if t_cut <= t <= back[0][0]]
+    crosses_offline = [(t, s) for t, s in said(lines, category="cross") + said(lines, "cross now")
+                       if t_cut <= t <= back[0][0]]
     assert not crosses_offline, f"CROSS said while the crossing assistant was offline: {crosses_offline}"
     states_after = [t for t in times(lines, "/crossroad/state") if t > t_back]
     assert states_after, "crossroad/state must reach the headset again after the link returns"
