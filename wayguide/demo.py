@@ -47,11 +47,16 @@ def make_recording(out_dir: Path, scenario: str, seed: int, duration_s: float) -
     from services.capture.sim.cli import write_recording
 
     path = out_dir / f"{scenario}_{seed}.mcap"
-    if path.is_file() and path.stat().st_size > 0:
+    done = path.with_suffix(f".{duration_s:g}s.done")  # written only once the recording is complete
+    if path.is_file() and done.is_file():
         log.info("demo: using the existing recording %s", path)
         return path
-    print(f"simulating a {duration_s:.0f} s '{scenario}' walk (seed {seed}) ...", flush=True)
-    return write_recording(scenario, seed, duration_s, out_dir, side_cameras=True, compress=True)
+    print(f"simulating a {duration_s:.0f} s '{scenario}' walk (seed {seed}); this takes a few minutes once ...", flush=True)
+    # Compressed (JPEG colour, PNG depth) to keep the file in the hundreds of MB; side webcams are
+    # not rendered: crossroad runs its detector model on the simulator's true side-camera boxes.
+    written = write_recording(scenario, seed, duration_s, out_dir, side_cameras=False, compress=True)
+    done.write_text("ok\n")
+    return written
 
 
 def overlay_real_frame(out_dir: Path) -> Path | None:
