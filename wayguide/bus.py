@@ -34,6 +34,9 @@ DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_LOOPBACK_PORT}"
 #: Log the first decode error of a key, then one in this many, so a flood can't drown the log.
 DECODE_ERROR_LOG_EVERY = 100
 
+#: Schemas whose messages Zenoh may drop under congestion: a newer frame replaces them anyway.
+DROPPABLE_SCHEMAS = frozenset({"ColorImage", "DepthImage", "MaskImage"})
+
 Callback = Callable[[str, Message], None]
 RawCallback = Callable[[str, bytes], None]
 AliveCallback = Callable[[str, bool], None]
@@ -240,9 +243,19 @@ class ZenohBus(BaseBus):
     def put_raw(self, key: str, payload: bytes) -> None:
         pub = self._publishers.get(key)
         if pub is None:
-            pub = self.session.declare_publisher(key)
+            pub = self.session.declare_publisher(key, congestion_control=self._congestion_for(key))
             self._publishers[key] = pub
         pub.put(payload)
+
+    def _congestion_for(self, key: str):
+        """Images may be dropped under congestion (the next frame supersedes them); every other
+        message (truth, decisions, speech, control, IMU) blocks rather than vanish silently."""
+        cc = self._zenoh.CongestionControl
+        try:
+            schema = topic_for_key(key).schema
+        except SchemaError:
+            return cc.BLOCK
+        return cc.DROP if schema.SCHEMA in DROPPABLE_SCHEMAS else cc.BLOCK
 
     def subscribe_raw(self, key_expr: str, callback: RawCallback):
         def on_sample(sample) -> None:

@@ -32,7 +32,7 @@ from services.voice.backends import (AudioSink, EspeakBackend, OutStream, Synthe
                                      make_backend, make_sink)
 from services.voice.config import VoiceConfig
 from services.voice.phrases import Phrases
-from services.voice.scheduler import Decision, Item, Scheduler
+from services.voice.scheduler import RANK, Decision, Item, Scheduler
 from services.voice.watchdog import Transition, Watchdog
 from wayguide.bus import add_bus_arguments, bus_config_from_args
 from wayguide.config import config_path, load_section
@@ -304,7 +304,14 @@ class VoiceNode:
 
     def tick(self) -> None:
         """Main-thread work: the watchdog and the degraded-sensing check."""
-        for tr in self.watchdog.poll():
+        transitions = self.watchdog.poll()
+        stopped = [tr for tr in transitions if tr.kind == "stopped"]
+        if len(stopped) > 1:
+            # A cut link or a crashed belt-pack takes several services at once: one sentence at
+            # the most urgent of their priorities, so no warning waits behind another one.
+            self._announce_many(stopped)
+            transitions = [tr for tr in transitions if tr.kind != "stopped"]
+        for tr in transitions:
             self._announce(tr)
         self._check_obstacle_status()
         with self._cond:  # say "expired" when the ttl runs out, not when the queue reaches it
@@ -322,6 +329,18 @@ class VoiceNode:
         with self._cond:
             self.scheduler.forget(key)  # a state change is always news
         self.say(text, priority, "watchdog", key, self.cfg.watchdog_ttl_s)
+
+    def _announce_many(self, stopped: list[Transition]) -> None:
+        services = [tr.service for tr in stopped]
+        priority = min((WATCHDOG_PRIORITY.get(s, "high") for s in services), key=lambda p: RANK[p])
+        for tr in stopped:
+            log.warning("watchdog: %s %s (%s)", tr.service, tr.kind, tr.reason)
+        key = "watchdog:" + "+".join(sorted(services))
+        with self._cond:
+            for s in services:
+                self.scheduler.forget(f"watchdog:{s}")
+            self.scheduler.forget(key)
+        self.say(self.phrases.services_stopped(services), priority, "watchdog", key, self.cfg.watchdog_ttl_s)
 
     def _on_obstacles(self, _key: str, msg: Obstacles) -> None:
         now = time.monotonic()

@@ -102,6 +102,8 @@ ENGLISH = Language(
         "veer": "Veering {side}. Turn {correction}.",
         "walked": "Walked {distance}.",
         "service_stopped": "Warning: {service} stopped.",
+        "services_stopped": "Warning: {services} stopped.",
+        "list_and": "and",
         "service_back": "{service_cap} is back.",
         "service_missing": "Warning: {service} is not running.",
         "service_degraded": "Warning: {service}: {status}.",
@@ -149,6 +151,8 @@ GERMAN = Language(
         "veer": "Du kommst nach {side} ab. {correction} halten.",
         "walked": "{distance} gegangen.",
         "service_stopped": "Achtung: {service} ausgefallen.",
+        "services_stopped": "Achtung: {services} ausgefallen.",
+        "list_and": "und",
         "service_back": "{service_cap} wieder da.",
         "service_missing": "Achtung: {service} läuft nicht.",
         "service_degraded": "Achtung: {service}: {status}.",
@@ -271,6 +275,12 @@ class Phrases:
 
     def service_stopped(self, service: str) -> str:
         return self._t("service_stopped", service=self._service(service))
+
+    def services_stopped(self, services: list[str]) -> str:
+        """One sentence for several services lost at once (a cut link takes them all)."""
+        names = [self._service(s) for s in services]
+        joined = ", ".join(names[:-1]) + f" {self.lang.templates['list_and']} " + names[-1] if len(names) > 1 else names[0]
+        return self._t("services_stopped", services=joined)
 
     def service_back(self, service: str) -> str:
         name = self._service(service)

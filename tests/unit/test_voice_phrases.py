@@ -58,3 +58,11 @@ def test_every_language_has_every_template():
 def test_unknown_language_is_a_config_error():
     with pytest.raises(ConfigError, match="expected one of"):
         Phrases("xx")
+
+
+def test_several_services_lost_at_once_make_one_sentence():
+    from services.voice.phrases import Phrases
+
+    en = Phrases("en").services_stopped(["obstacles", "crossroad"])
+    assert en.startswith("Warning: ") and " and " in en and en.endswith("stopped.")
+    assert Phrases("en").services_stopped(["obstacles"]) == Phrases("en").service_stopped("obstacles")
