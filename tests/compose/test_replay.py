@@ -46,9 +46,9 @@ RESUME_WITHIN_S = 60.0
 HEARTBEAT_GAP_S = 2.0
 #: Distance walked: odometry vs ground truth, relative tolerance plus an absolute floor.
 DISTANCE_REL_TOL, DISTANCE_ABS_TOL_M = 0.15, 0.5
-#: The gap opens 1.5 s before the walker starts crossing (scenarios.build_crossing); CROSS must not
-#: come before it (minus a frame's worth of slack).
-GAP_LEAD_S, CROSS_EARLY_SLACK_S = 1.5, 0.2
+#: The crossing assistant may speak a little before the walker's "at_kerb" event (it sees the road
+#: from a few metres before the kerb).
+KERB_SLACK_S = 5.0
 #: What an "offline" announcement says (voice's phrases: service_stopped, service_missing).
 OFFLINE_WORDS = ("stopped", "offline", "not running")
 OBSERVED_TOPICS = ["voice/event", "crossroad/state", "odometry/pose", "obstacles/hazards", "sim/truth",
@@ -264,7 +264,7 @@ def finish(stack, obs, feeder, walk: Walk, tail_s: float = 3.0) -> list[dict]:
 
 
 def test_walk_to_a_crossing(services, walk):
-    """Obstacle warnings, WAIT at the kerb, CROSS once the gap is open, the distance walked."""
+    """Obstacle warnings, the distance walked, and at the kerb: why the user cannot cross, never CROSS."""
     stack = services
     obs, feeder, _ = play(stack, walk, "walk.mcap")
     lines = finish(stack, obs, feeder, walk)
@@ -291,17 +291,18 @@ def test_walk_to_a_crossing(services, walk):
         f"the headset bus dropped {walk.counts['sim/truth'] - truth} of {walk.counts['sim/truth']} sim/truth "
         f"messages between two local processes (zenoh's default congestion control drops under load)")
 
-    # waits on crossroad + voice
-    # crossroad's requests carry the decision as their category ("wait", "cross"; services/crossroad/speech.py)
-    waits, crosses = said(lines, category="wait"), said(lines, category="cross")
-    assert waits, "the crossing assistant must say WAIT at the kerb while traffic passes"
-    assert crosses, "the crossing assistant must say CROSS once the gap opens"
-    assert waits[0][0] < crosses[0][0], f"WAIT must come before CROSS: {waits[:3]} / {crosses[:3]}"
-    gap_opens = events["crossing_start"] - GAP_LEAD_S
-    assert crosses[0][0] >= gap_opens - CROSS_EARLY_SLACK_S, (
-        f"CROSS said {gap_opens - crosses[0][0]:.1f} s before the gap opened: {crosses[0]}")
-    if "far_kerb" in events:  # no CROSS after the far kerb is reached (nothing to cross any more)
-        assert all(t < events["far_kerb"] for t, _ in crosses), crosses
+    # waits on crossroad + voice. The simulator's side cameras are the paper's 640x480 ~60 degree
+    # webcams; YOLOX-Nano's measured reliable range on them (services/crossroad/models/
+    # detector_profile.json: ~7 m for a car) is far below the sight distance any road needs
+    # (speed limit x crossing time), so the right answer at this kerb is "cannot judge" (or WAIT
+    # while a car passes), never CROSS. WAIT-then-CROSS at the right moment, with a camera that sees
+    # far enough, is tested over Zenoh in tests/integration/test_crossroad_replay.py.
+    # crossroad's requests carry the decision as their category (services/crossroad/speech.py).
+    crosses = said(lines, category="cross")
+    assert not crosses, f"CROSS said although these cameras cannot see far enough to judge the road: {crosses}"
+    told = said(lines, category="wait") + said(lines, category="unknown")
+    assert [t for t, _ in told if t >= events["at_kerb"] - KERB_SLACK_S], (
+        "at the kerb the crossing assistant must tell the user they cannot cross yet, and why")
 
 
 def test_link_cut_mid_walk(services, walk):
