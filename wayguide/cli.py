@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("wayguide.evaluate:main", "evaluate a service offline (odometry, obstacles, crossroad)"),
     "demo": ("wayguide.demo:main", "run the whole pipeline on a recording (or the real camera)"),
     "certs": ("wayguide.certs:main", "make TLS certificates for a device"),
+    "health": ("wayguide.deploy:main_health", "exit 0 when a service's heartbeat is fresh (healthchecks)"),
 }
 
 

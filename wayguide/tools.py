@@ -203,44 +203,9 @@ def main_echo(argv: list[str] | None = None) -> int:
 
 
 def main_router(argv: list[str] | None = None) -> int:
-    from wayguide.logs import setup_logging
-    from wayguide.node import StopFlag, entry_point
-    from wayguide.errors import BusError
+    """``wayguide router``: a zenoh router in this process, with the shared bus flags and a
+    liveliness token (one implementation: ``wayguide.deploy.run_router``)."""
+    from wayguide.deploy import run_router
+    from wayguide.node import entry_point
 
-    @entry_point
-    def run(argv):
-        p = argparse.ArgumentParser(prog="wayguide router", description="run a zenoh router in this process")
-        p.add_argument("--listen", action="append", help="endpoint to listen on (repeatable; default tcp/0.0.0.0:7447)")
-        p.add_argument("--connect", action="append", help="other routers to connect to (repeatable)")
-        p.add_argument("--multicast", action=argparse.BooleanOptionalAction, default=False, help="multicast scouting")
-        p.add_argument("--zenoh-config", help="zenoh JSON5 configuration file (flags apply on top)")
-        args = p.parse_args(argv)
-        setup_logging()
-        import zenoh
-
-        zc = zenoh.Config.from_file(args.zenoh_config) if args.zenoh_config else zenoh.Config()
-        listen = args.listen or ["tcp/0.0.0.0:7447"]
-        try:
-            zc.insert_json5("mode", '"router"')
-            zc.insert_json5("listen/endpoints", json.dumps(listen))
-            zc.insert_json5("scouting/multicast/enabled", json.dumps(bool(args.multicast)))
-            if args.connect:
-                zc.insert_json5("connect/endpoints", json.dumps(args.connect))
-            session = zenoh.open(zc)
-        except zenoh.ZError as exc:
-            raise BusError(f"router: {exc}") from None
-        stop = StopFlag()
-        stop.install()
-        log.info("router %s listening on %s", session.info.zid(), ", ".join(listen))
-        print(f"router listening on {', '.join(listen)}", flush=True)
-        try:
-            while not stop.wait(0.5):
-                pass
-        finally:
-            try:
-                session.close()
-            except Exception as exc:  # a frozen peer can make close time out
-                log.warning("router close: %s", exc)
-        return 0
-
-    return run(argv)
+    return entry_point(run_router)(argv)

@@ -12,7 +12,7 @@ pytestmark = pytest.mark.integration
 def test_router_topics_echo(spawn_service, bus_client, zenoh_port, shared_data):
     bag = shared_data / "realsense" / "single_depth_color_640x480.bag"
     router = spawn_service("router", ["--listen", endpoint(zenoh_port)], device=None)
-    assert router.wait_log("router listening", timeout=10), router.output()
+    assert router.wait_log(" up: listen", timeout=10), router.output()
     cap = spawn_service("capture", ["--source", "bag", "--file", str(bag), "--loop", "--mode", "client",
                                     "--connect", endpoint(zenoh_port)])
     bus = bus_client(zenoh_port, listen=False)
