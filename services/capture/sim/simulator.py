@@ -23,6 +23,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from wayguide.geometry import quat_from_R
+
 from services.capture.sim.motion import GaitParams, ImuModel, Walker
 from services.capture.sim.render import D455_COLOR, WEBCAM, DepthNoise, Intrinsics, Renderer
 from services.capture.sim.scenarios import SCENARIOS, Scene
@@ -104,25 +106,7 @@ class SimFrame:
 
 def quat_xyzw(R: np.ndarray) -> list[float]:
     """Rotation matrix -> unit quaternion (x, y, z, w), w >= 0."""
-    m = R
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
-    q = np.array([x, y, z, w])
-    q /= np.linalg.norm(q)
-    if q[3] < 0:
-        q = -q
-    return [float(v) for v in q]
+    return quat_from_R(R)
 
 
 def _rot_y(a: float) -> np.ndarray:
