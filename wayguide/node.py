@@ -21,9 +21,11 @@ from wayguide.errors import WayguideError
 log = logging.getLogger(__name__)
 
 #: Heartbeat period. Liveliness alone sees a frozen process only after Zenoh's 10 s lease, so
-#: watchers also time out on a missing heartbeat (HEARTBEAT_TIMEOUT_FACTOR periods).
+#: watchers also time out on a missing heartbeat (HEARTBEAT_TIMEOUT_FACTOR periods). Three
+#: periods (1.5 s) lets voice tell the user within 2 s that a service is gone (issue 6), while two
+#: beats may still be late on a loaded CPU before anything is said.
 HEARTBEAT_PERIOD_S = 0.5
-HEARTBEAT_TIMEOUT_FACTOR = 4
+HEARTBEAT_TIMEOUT_FACTOR = 3
 
 T = TypeVar("T")
 

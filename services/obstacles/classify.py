@@ -50,20 +50,23 @@ def downsample_depth(depth_m: np.ndarray, step: int) -> np.ndarray:
 
 #: Flying pixels (a value between a near edge and the far background, D4xx and any stereo or
 #: ToF camera make them) float in mid-air beside thin things: a cell lying more than this
-#: (plus FLYING_JUMP_PER_M * z) above its nearest and below its farthest 3x3 neighbour is one.
+#: (plus FLYING_JUMP_PER_M * z) above its nearest and below its farthest left/right neighbour
+#: is one. Left/right only: the phantoms that matter spill sideways into the next sector, and
+#: the rows of a staircase seen from above are all "between" the treads above and below them.
 FLYING_JUMP_M = 0.05
 FLYING_JUMP_PER_M = 0.05
 
 
 def remove_flying(cells: np.ndarray) -> np.ndarray:
-    """Cells strictly between a much nearer and a much farther neighbour: set to 0 (no depth).
+    """Cells strictly between a much nearer and a much farther row neighbour: set to 0 (no depth).
 
     A thin pole (one cell wide) is a local minimum and stays; only in-between values go.
     """
     big = np.float32(1e3)
     z = cells
-    near = cv2.erode(np.where(z > 0, z, big), np.ones((3, 3), np.uint8))
-    far = cv2.dilate(z, np.ones((3, 3), np.uint8))
+    kernel = np.ones((1, 3), np.uint8)  # the row neighbours
+    near = cv2.erode(np.where(z > 0, z, big), kernel)
+    far = cv2.dilate(z, kernel)
     jump = np.float32(FLYING_JUMP_M) + np.float32(FLYING_JUMP_PER_M) * z
     flying = (z > 0) & (z - near > jump) & (far - z > jump)
     out = z.copy()

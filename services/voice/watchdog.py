@@ -20,6 +20,9 @@ from wayguide.node import HEARTBEAT_PERIOD_S, HEARTBEAT_TIMEOUT_FACTOR
 
 #: A heartbeat older than this (4 periods of 0.5 s) means the service froze.
 HEARTBEAT_TIMEOUT_S = HEARTBEAT_PERIOD_S * HEARTBEAT_TIMEOUT_FACTOR
+#: A heartbeat more than this many periods old is "late": not lost by itself, but lost when another
+#: service has just stopped (see Watchdog._sweep_late).
+LATE_BEATS = 2
 #: A watched service that has not come up this long after start is announced as not running.
 STARTUP_GRACE_S = 10.0
 DOWN_STATES = ("error", "stopping")
@@ -109,6 +112,22 @@ class Watchdog:
             elif not st.up and up:
                 st.up = True
                 out.append(Transition(service, "back", f"up again (was: {st.why_down})"))
+        if any(tr.kind == "stopped" for tr in out):
+            out += self._sweep_late(now, {tr.service for tr in out})
+        return out
+
+    def _sweep_late(self, now: float, done: set[str]) -> list[Transition]:
+        """When one service is lost, others whose heartbeat is already late are very likely lost
+        to the same cause (a cut link, a crashed belt-pack): report them now, in the same poll, so
+        the user hears one sentence at once instead of a second warning queued behind the first."""
+        out = []
+        for service, st in self.states.items():
+            if service in done or not st.up or st.last_beat_s is None:
+                continue
+            age = now - st.last_beat_s
+            if age > LATE_BEATS * st.beat_period_s:
+                st.up, st.why_down = False, f"heartbeat late ({age:.1f} s) as another service stopped"
+                out.append(Transition(service, "stopped", st.why_down))
         return out
 
     def is_up(self, service: str) -> bool:

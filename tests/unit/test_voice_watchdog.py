@@ -77,3 +77,34 @@ def test_unwatched_services_are_ignored():
     w.on_alive("recorder", True)
     w.on_health("recorder", "ok")
     assert "recorder" not in w.states
+
+
+def test_services_lost_together_are_reported_in_one_poll():
+    """A cut link: one heartbeat times out while the other's is already late -> both at once."""
+    from services.voice.watchdog import Watchdog
+
+    now = [0.0]
+    w = Watchdog(["obstacles", "crossroad"], heartbeat_timeout_s=1.5, clock=lambda: now[0])
+    for s in ("obstacles", "crossroad"):
+        w.on_alive(s, True)
+    w.on_health("obstacles", "ok")
+    now[0] = 0.4
+    w.on_health("crossroad", "ok")
+    assert w.poll() == []
+    now[0] = 1.6  # obstacles' beat is 1.6 s old (timed out), crossroad's 1.2 s (late, not timed out)
+    kinds = {(t.service, t.kind) for t in w.poll()}
+    assert kinds == {("obstacles", "stopped"), ("crossroad", "stopped")}
+
+
+def test_a_late_beat_alone_is_not_a_loss():
+    from services.voice.watchdog import Watchdog
+
+    now = [0.0]
+    w = Watchdog(["obstacles", "crossroad"], heartbeat_timeout_s=1.5, clock=lambda: now[0])
+    for s in ("obstacles", "crossroad"):
+        w.on_alive(s, True)
+        w.on_health(s, "ok")
+    assert w.poll() == []
+    now[0] = 1.2
+    w.on_health("obstacles", "ok")
+    assert w.poll() == []  # crossroad is late (1.2 s) but nothing else stopped: no warning
