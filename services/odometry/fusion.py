@@ -126,6 +126,14 @@ class Odometer:
         dt_s = 1.0 / 30 if self.prev_stamp_ns is None else max((stamp_ns - self.prev_stamp_ns) * 1e-9, 1e-3)
 
         step, method, reason, conf, ok, mask = self._choose(gray, depth_m, stamp_ns, R_gyro, att, first, want_mask)
+        if step is not None and not first:
+            # paper V-D / VI-C: a body-speed gate on the fused step. A step faster than a walker
+            # can move (a dynamic body that fooled the method, a bad match after dropped frames)
+            # is rejected: the gyro keeps the rotation, the position holds, the message says so.
+            speed_mps = float(np.linalg.norm(step[:3, 3])) / dt_s
+            if speed_mps > cfg.max_walk_speed_mps:
+                reason = f"step rejected: implausible speed {speed_mps:.1f} m/s ({method}: {reason})"
+                step, ok, conf = None, False, 0.0
         # standing still: zero-velocity when the IMU is still and the visual step is tiny
         if self.is_standing and step is not None and np.linalg.norm(step[:3, 3]) < STILL_STEP_M:
             step = step.copy()

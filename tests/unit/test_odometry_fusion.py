@@ -54,3 +54,24 @@ def test_distance_does_not_integrate_jitter_while_standing():
     for k in range(101):  # straight 10 m
         d = meter2.update(np.array([0.0, 0.0, 0.1 * k]))
     assert abs(d - 10.0) < 1e-9
+
+
+def test_a_step_faster_than_walking_is_rejected():
+    """Whatever method produced it, a 0.5 m step in one frame (15 m/s) is not walked."""
+    intr = default_intrinsics(320, 240)
+    odo = Odometer(intr, OdometryConfig(), "auto")
+    gray = np.full((240, 320, 3), 140, np.uint8)
+    depth = np.full((240, 320), 2.0, np.float32)
+    odo.process(gray, depth, 0, _imu(0))
+    steps = {1: 0.04, 2: 0.5, 3: 0.04}
+
+    def fake_choose(gray_, depth_, stamp_ns, *rest):
+        step = np.eye(4)
+        step[2, 3] = steps[round(stamp_ns / FRAME_NS)]
+        return step, "flow", "test step", 1.0, True, None
+
+    odo._choose = fake_choose
+    ests = [odo.process(gray, depth, k * FRAME_NS, _imu(k)) for k in (1, 2, 3)]
+    assert ests[0].valid and ests[2].valid
+    assert not ests[1].valid and "implausible speed 15.0 m/s" in ests[1].reason
+    assert abs(ests[2].T_w_c[2, 3] - 0.08) < 1e-6  # only the two plausible steps count
