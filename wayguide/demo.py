@@ -175,7 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     service_args = {
         "voice": ["voice", "--output-dir", str(out_dir / "voice"), "--output", "auto" if args.speakers else "wav"],
         "odometry": ["odometry"],
-        "obstacles": ["obstacles"],
+        # the simulated walker is a new user: its own calibration store, adopted from the floor it sees
+        "obstacles": ["obstacles", "--calibration-dir", str(out_dir / "calibration")],
         "crossroad": ["crossroad", *crossroad_extra],
     }
     procs: dict[str, subprocess.Popen] = {}
