@@ -179,11 +179,24 @@ def replay(
 # ---------------------------------------------------------------------------------------------
 
 
-def main_record(argv: list[str] | None = None) -> int:
+def _start_cli(parser: argparse.ArgumentParser, argv: list[str] | None):
+    """Shared start of `wayguide record` / `replay`: bus flags, logging, signals, the bus."""
     from wayguide.bus import ZenohBus, add_bus_arguments, bus_config_from_args
-    from wayguide.config import effective_path_for, write_effective
     from wayguide.logs import setup_logging
-    from wayguide.node import StopFlag, entry_point
+    from wayguide.node import StopFlag
+
+    add_bus_arguments(parser)
+    args = parser.parse_args(argv)
+    setup_logging()
+    cfg = bus_config_from_args(args)
+    stop = StopFlag()
+    stop.install()
+    return args, cfg, stop, ZenohBus(cfg)
+
+
+def main_record(argv: list[str] | None = None) -> int:
+    from wayguide.config import effective_path_for, write_effective
+    from wayguide.node import entry_point
 
     @entry_point
     def run(argv):
@@ -193,13 +206,7 @@ def main_record(argv: list[str] | None = None) -> int:
                             help="topic suffix or key expression to record (repeatable; default: everything of the device)")
         parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: until signal)")
         parser.add_argument("--count", type=int, default=0, help="stop after this many messages (0: no limit)")
-        add_bus_arguments(parser)
-        args = parser.parse_args(argv)
-        setup_logging()
-        cfg = bus_config_from_args(args)
-        stop = StopFlag()
-        stop.install()
-        bus = ZenohBus(cfg)
+        args, cfg, stop, bus = _start_cli(parser, argv)
         exprs = [t if t.startswith("wayguide/") else f"wayguide/{cfg.device}/{t}" for t in (args.topic or ["**"])]
         writer = RecordingWriter(args.output, {"device": cfg.device, "topics": json.dumps(exprs)})
         write_effective(effective_path_for(args.output), {"bus": cfg, "record": vars(args)})
@@ -228,9 +235,7 @@ def main_record(argv: list[str] | None = None) -> int:
 
 
 def main_replay(argv: list[str] | None = None) -> int:
-    from wayguide.bus import ZenohBus, add_bus_arguments, bus_config_from_args
-    from wayguide.logs import setup_logging
-    from wayguide.node import StopFlag, entry_point
+    from wayguide.node import entry_point
 
     @entry_point
     def run(argv):
@@ -238,13 +243,7 @@ def main_replay(argv: list[str] | None = None) -> int:
         parser.add_argument("recording")
         parser.add_argument("--speed", type=float, default=1.0, help="1 = recorded timing, 0 = as fast as possible")
         parser.add_argument("--wait-s", type=float, default=1.0, help="wait this long for subscribers before sending")
-        add_bus_arguments(parser)
-        args = parser.parse_args(argv)
-        setup_logging()
-        cfg = bus_config_from_args(args)
-        stop = StopFlag()
-        stop.install()
-        bus = ZenohBus(cfg)
+        args, _cfg, stop, bus = _start_cli(parser, argv)
         try:
             stop.wait(args.wait_s)
             n = replay(args.recording, bus.put_raw, speed=args.speed, stop=stop.event)
