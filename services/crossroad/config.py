@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from services.crossroad.crossing import CrossingConfig
 from services.crossroad.decision import DecisionConfig
@@ -89,12 +89,8 @@ class CrossroadConfig:
         return (self.tile_band_top, self.tile_band_bottom)
 
     def decision(self) -> DecisionConfig:
-        return DecisionConfig(
-            road_width_m=self.road_width_m, lanes=self.lanes, kerb_offset_m=self.kerb_offset_m,
-            walking_speed_mps=self.walking_speed_mps, reaction_margin_s=self.reaction_margin_s,
-            safety_margin_m=self.safety_margin_m, speed_limit_kmh=self.speed_limit_kmh,
-            speeding_factor=self.speeding_factor, stale_s=self.stale_s, min_watch_s=self.min_watch_s,
-            min_clear_s=self.min_clear_s, trust_green_light=self.trust_green_light)
+        """The decision's settings are the fields of this section with the same names."""
+        return DecisionConfig(**{f.name: getattr(self, f.name) for f in fields(DecisionConfig) if hasattr(self, f.name)})
 
     def ranging_config(self) -> RangingConfig:
         return RangingConfig(mode=self.ranging, margin_m=self.safety_margin_m, window_s=self.window_s,
