@@ -373,6 +373,13 @@ def test_corrupt_frames_and_truncated_recording(services, walk):
     lines2 = finish(stack, obs2, feeder2, walk)
     assert times(lines2, "/sim/truth"), "the truncated recording must be played up to the damage"
 
+    errors = survived_bad_input(stack, watched, before, lines)
+    assert any(v > 0 for v in errors.values()), f"the corrupt frames must reach the services and be rejected: {errors}"
+    assert times(lines2, "/obstacles/hazards"), "obstacles must keep working on the truncated recording"
+
+
+def survived_bad_input(stack, watched, before, lines) -> dict[str, int]:
+    """No service restarted or stopped, all are healthy; returns each belt-pack service's decode errors."""
     after = {s: stack.restarts(s) for s in watched}
     assert after == before, f"a service restarted on bad input: {before} -> {after}"
     for s in watched:
@@ -380,10 +387,8 @@ def test_corrupt_frames_and_truncated_recording(services, walk):
         c.reload()
         assert c.status == "running", f"{s} is {c.status}"
     stack.wait_healthy(watched, 30)
-    errors = {s: (last_msg(lines, f"/{s}/health") or {}).get("counters", {}).get("bus_decode_errors", 0)
-              for s in BELTPACK_SERVICES}
-    assert any(v > 0 for v in errors.values()), f"the corrupt frames must reach the services and be rejected: {errors}"
-    assert times(lines2, "/obstacles/hazards"), "obstacles must keep working on the truncated recording"
+    return {s: (last_msg(lines, f"/{s}/health") or {}).get("counters", {}).get("bus_decode_errors", 0)
+            for s in BELTPACK_SERVICES}
 
 
 def test_bad_frames_from_capture_crash_nothing(services):
@@ -402,15 +407,7 @@ def test_bad_frames_from_capture_crash_nothing(services):
     time.sleep(2.0)
     lines = observed(obs)
     obs.stop(timeout=3)
-    after = {s: stack.restarts(s) for s in watched}
-    assert after == before, f"a service restarted on bad input: {before} -> {after}"
-    for s in watched:
-        c = stack.container(s)
-        c.reload()
-        assert c.status == "running", f"{s} is {c.status}"
-    stack.wait_healthy(watched, 30)
-    errors = {s: (last_msg(lines, f"/{s}/health") or {}).get("counters", {}).get("bus_decode_errors", 0)
-              for s in BELTPACK_SERVICES}
+    errors = survived_bad_input(stack, watched, before, lines)
     assert errors["obstacles"] > 0, (
         f"the bad frames must reach the services and be rejected, counted: {errors}")
     assert [t for t in times(lines, "/obstacles/hazards") if t > t0 + 2.0], "obstacles must go on with the good frames"
