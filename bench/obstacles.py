@@ -226,7 +226,51 @@ def truth_for_frame(world: World, truth: dict, T: np.ndarray, depth: np.ndarray,
     return out
 
 
-def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbose: bool = False) -> dict:
+def run_scene(kind: str, scene_seed: int, cfg: ObstaclesConfig, intr: Intrinsics) -> dict:
+    """One scene seen for TRACK_FRAMES frames: the last frame's result and truth (and the pose)."""
+    srng = np.random.default_rng(scene_seed)
+    if kind == "clear":
+        world = World(seed=scene_seed)
+        world.add(Plane(z_m=0.0, material=str(srng.choice(FLOORS)), obj="floor"))
+        truth = None
+        h, pitch, roll, yaw = float(srng.uniform(1.45, 1.75)), float(srng.uniform(5, 75)), \
+            float(srng.uniform(-10, 10)), float(srng.uniform(-8, 8))
+    else:
+        world, truth = build_scene(kind, srng, scene_seed)
+        dist_hint = truth["edge_y"] if truth["edge_y"] is not None else 2.0
+        # Aim roughly at the hazard (the user walks towards it; it is in view or not).
+        h, pitch, roll, yaw = pick_pose(kind, srng, truth, dist_hint if kind in ("curb", "stairs")
+                                        else float(world.prims[1].center_m[1]))
+    renderer = Renderer(world, D455_COLOR, seed=scene_seed, color_noise=False)
+    noise = DepthNoise(seed=scene_seed + 1)
+    det = ObstacleDetector(cfg, intr, h + float(srng.normal(0, HEIGHT_ERR_M)), calibrated=True)
+    ep, er = float(srng.normal(0, ATT_ERR_PITCH_DEG)), float(srng.normal(0, ATT_ERR_ROLL_DEG))
+    t_last = None
+    res = None
+    times, first = [], None
+    for k in range(TRACK_FRAMES):
+        jit = srng.normal(0, 1, 6)
+        T = camera_pose(jit[0] * JITTER_M, jit[1] * JITTER_M, h + jit[2] * JITTER_M, yaw + jit[3] * JITTER_DEG,
+                        pitch + jit[4] * JITTER_DEG, roll + jit[5] * JITTER_DEG)
+        _, depth, labels = renderer.render(T, color=False)
+        cosm = cos_incidence(world, renderer, T, depth, labels)
+        raw = noise.apply(depth, renderer.fill_map(labels), cosm)
+        dm = raw.astype(np.float32) * np.float32(0.001)
+        p_true, r_true = angles_from_up(up_in_camera(T))
+        att = Attitude(up_from_angles(p_true + ep, r_true + er), False, 0.0)
+        t0 = time.perf_counter()
+        res = det.process(dm, k * 33_000_000, att)
+        times.append((time.perf_counter() - t0) * 1e3)
+        if k == 0:
+            first = (dm, att, det.camera_height_m)
+        if truth is not None:
+            t_last = truth_for_frame(world, truth, T, depth, labels, cfg)
+    return {"res": res, "truth": t_last, "pitch": pitch, "roll": roll, "h": h, "yaw": yaw, "times_ms": times,
+            "first_frame": first, "det": det, "depth_m": dm, "attitude": att, "world": world, "T": T}
+
+
+def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbose: bool = False,
+        types: tuple[str, ...] = TYPES + ("clear",)) -> dict:
     cv2.setNumThreads(1)
     intr = Intrinsics(D455_COLOR.width, D455_COLOR.height, D455_COLOR.fx_px, D455_COLOR.fy_px,
                       D455_COLOR.cx_px, D455_COLOR.cy_px)
@@ -235,7 +279,7 @@ def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbo
     per: dict[str, dict] = {}
     all_reports = {"tp": 0, "fp": 0}
     timing_set: list = []
-    for kind in TYPES + ("clear",):
+    for kind in types:
         n_target = clear_frames if kind == "clear" else per_type
         rec = {"scenes": 0, "in_view": 0, "hit": 0, "hit_3m": 0, "n_3m": 0, "kind_ok": 0, "single_hit": 0,
                "errors": [], "err_at_2m": [], "false_frames": 0, "reports": 0, "true_reports": 0, "misses": [], "false": []}
@@ -243,42 +287,11 @@ def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbo
         while rec["in_view"] < n_target and attempts < n_target * 6:
             attempts += 1
             scene_seed = int(rng.integers(0, 2**31))
-            srng = np.random.default_rng(scene_seed)
-            if kind == "clear":
-                world = World(seed=scene_seed)
-                world.add(Plane(z_m=0.0, material=str(srng.choice(FLOORS)), obj="floor"))
-                truth = None
-                h, pitch, roll, yaw = float(srng.uniform(1.45, 1.75)), float(srng.uniform(5, 75)), \
-                    float(srng.uniform(-10, 10)), float(srng.uniform(-8, 8))
-            else:
-                world, truth = build_scene(kind, srng, scene_seed)
-                dist_hint = truth["edge_y"] if truth["edge_y"] is not None else 2.0
-                # Aim roughly at the hazard (the user walks towards it; it is in view or not).
-                h, pitch, roll, yaw = pick_pose(kind, srng, truth, dist_hint if kind in ("curb", "stairs")
-                                                else float(world.prims[1].center_m[1]))
-            renderer = Renderer(world, D455_COLOR, seed=scene_seed, color_noise=False)
-            noise = DepthNoise(seed=scene_seed + 1)
-            det = ObstacleDetector(cfg, intr, h + float(srng.normal(0, HEIGHT_ERR_M)), calibrated=True)
-            ep, er = float(srng.normal(0, ATT_ERR_PITCH_DEG)), float(srng.normal(0, ATT_ERR_ROLL_DEG))
-            t_last = None
-            res = None
-            for k in range(TRACK_FRAMES):
-                jit = srng.normal(0, 1, 6)
-                T = camera_pose(jit[0] * JITTER_M, jit[1] * JITTER_M, h + jit[2] * JITTER_M, yaw + jit[3] * JITTER_DEG,
-                                pitch + jit[4] * JITTER_DEG, roll + jit[5] * JITTER_DEG)
-                _, depth, labels = renderer.render(T, color=False)
-                cosm = cos_incidence(world, renderer, T, depth, labels)
-                raw = noise.apply(depth, renderer.fill_map(labels), cosm)
-                dm = raw.astype(np.float32) * np.float32(0.001)
-                p_true, r_true = angles_from_up(up_in_camera(T))
-                att = Attitude(up_from_angles(p_true + ep, r_true + er), False, 0.0)
-                t0 = time.perf_counter()
-                res = det.process(dm, k * 33_000_000, att)
-                times.append((time.perf_counter() - t0) * 1e3)
-                if k == 0 and len(timing_set) < TIMING_FRAMES and rng.random() < 0.2:
-                    timing_set.append((dm, att, det.camera_height_m))
-                if truth is not None:
-                    t_last = truth_for_frame(world, truth, T, depth, labels, cfg)
+            sc = run_scene(kind, scene_seed, cfg, intr)
+            times += sc["times_ms"]
+            if len(timing_set) < TIMING_FRAMES and rng.random() < 0.2:
+                timing_set.append(sc["first_frame"])
+            res, t_last, pitch, roll, h = sc["res"], sc["truth"], sc["pitch"], sc["roll"], sc["h"]
             rec["scenes"] += 1
             reported = list(res.hazards)
             if kind == "clear":
@@ -404,6 +417,8 @@ def print_table(res: dict) -> None:
               f"{v['single_frame_recall_pct']:>8} {v['precision_pct']:>7} {v['kind_accuracy_pct']:>6} "
               f"{v['distance_error_median_m']:>8.3f} {v['distance_error_p95_m']:>8.3f} {e2:>7}")
     c = res["clear"]
+    if not c:
+        return
     print(f"clear floor: {c['frames']} scenes, false hazard in {c['false_hazard_frames']} "
           f"({c['false_hazard_frames_pct']}%)")
     print(f"precision over all reports: {res['precision_overall_pct']}%; distance error at 2 m: "
@@ -421,10 +436,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1000, help="scene seed (the algorithm was tuned on seed 1)")
     ap.add_argument("--json", default=str(REPO / "results" / "obstacles.json"))
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--types", default=",".join(TYPES + ("clear",)),
+                    help="comma-separated subset (quick runs while iterating; the full run writes the results)")
     args = ap.parse_args(argv)
     cfg = ObstaclesConfig()
     t0 = time.time()
-    res = run(args.per_type, args.clear, args.seed, cfg, args.verbose)
+    types = tuple(t for t in args.types.split(",") if t)
+    bad = [t for t in types if t not in TYPES + ("clear",)]
+    if bad:
+        ap.error(f"--types: expected some of {TYPES + ('clear',)}, got {bad}")
+    res = run(args.per_type, args.clear, args.seed, cfg, args.verbose, types)
     res["setup"] = {"per_type": args.per_type, "clear": args.clear, "seed": args.seed, "track_frames": TRACK_FRAMES,
                     "attitude_error_rms_deg": [ATT_ERR_PITCH_DEG, ATT_ERR_ROLL_DEG], "height_error_rms_m": HEIGHT_ERR_M,
                     "renderer": "services.capture.sim.render.Renderer + DepthNoise", "wall_s": round(time.time() - t0, 1)}

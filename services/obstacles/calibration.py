@@ -168,3 +168,105 @@ class HeightStore:
                               (prev.samples + 1) if prev else 1)
         self.save(cal)
         return cal
+
+
+# ------------------------------------------------------------------------------------------
+# Online: the height the detector uses, kept right from what the depth shows (node and eval)
+# ------------------------------------------------------------------------------------------
+
+#: A frame's floor counts as "clearly visible" for the calibration when the depth fit (with the
+#: IMU, accepted or not) had at least this many inlier cells (of at most 2500 fitted) ...
+CLEAR_VIEW_MIN_CELLS = 300
+#: ... the nearest of them this close (the floor the user stands on, not a road beyond a kerb
+#: seen from the kerb: looking 16 deg down the first floor in view is 1.4 m ahead) ...
+CLEAR_VIEW_NEAR_M = 1.2
+#: ... and no hazard reported ahead (a step in view makes the fit ambiguous).
+#: Uncalibrated: adopt the median of this many clear-view heights (about 3 s at 30 fps) once they
+#: agree within ADOPT_SPREAD_M (the user never did the looking-down step).
+ADOPT_FITS = 90
+ADOPT_SPREAD_M = 0.03
+#: Calibrated: the measured floor disagrees with the stored height when the median of the last
+#: DISAGREE_FITS clear-view heights is more than DISAGREE_M off (twice the head bob) with a
+#: spread under ADOPT_SPREAD_M: said at once; after REPLACE_SPAN_S of such views (several
+#: separate looks, not one long stare at a lower road) the stored height is replaced.
+DISAGREE_FITS = 90
+DISAGREE_M = 0.06
+REPLACE_SPAN_S = 20.0
+
+
+@dataclass
+class CalibrationEvent:
+    kind: str  # "adopted", "refreshed", "disagrees", "replaced"
+    height_m: float
+    message: str
+
+
+class OnlineCalibration:
+    """Pure state machine: per-frame detector results in, the camera height and events out.
+
+    - no stored height: "uncalibrated" until ADOPT_FITS clear views agree ("adopted");
+    - stored height: nudged by :func:`refresh` from clear views that agree ("refreshed", save now
+      and then); clear views that consistently disagree are said ("disagrees", once per episode)
+      and after REPLACE_SPAN_S of them the measured height replaces the stored one ("replaced").
+    """
+
+    def __init__(self, height_m: float | None, default_height_m: float, refresh_enabled: bool = True) -> None:
+        self.calibrated = height_m is not None
+        self.height_m = float(height_m) if height_m is not None else float(default_height_m)
+        self.refresh_enabled = refresh_enabled
+        self._views: list[tuple[float, float]] = []  # (stamp_s, measured height) of clear views
+        self._disagree_since_s: float | None = None
+        self.disagreeing = False
+
+    @staticmethod
+    def clear_view(res) -> bool:
+        return (res.measured_height_m is not None and res.fit_cells >= CLEAR_VIEW_MIN_CELLS
+                and res.fit_near_m is not None and res.fit_near_m <= CLEAR_VIEW_NEAR_M
+                and not any(h.sector == "ahead" for h in res.hazards))
+
+    def update(self, res, stamp_s: float) -> CalibrationEvent | None:
+        if not self.clear_view(res):
+            return None
+        h = float(res.measured_height_m)
+        self._views.append((stamp_s, h))
+        keep = ADOPT_FITS if not self.calibrated else DISAGREE_FITS
+        del self._views[:-keep]
+        if not self.calibrated:
+            return self._adopt()
+        hs = np.array([v[1] for v in self._views])
+        if len(hs) >= DISAGREE_FITS and float(np.percentile(hs, 90) - np.percentile(hs, 10)) <= 2 * ADOPT_SPREAD_M:
+            med = float(np.median(hs))
+            if abs(med - self.height_m) > DISAGREE_M:
+                if self._disagree_since_s is None:
+                    self._disagree_since_s = self._views[0][0]
+                if stamp_s - self._disagree_since_s >= REPLACE_SPAN_S:
+                    old = self.height_m
+                    self.height_m, self._disagree_since_s, self.disagreeing = round(med, 4), None, False
+                    self._views.clear()
+                    return CalibrationEvent("replaced", self.height_m,
+                                            f"stored camera height {old:.2f} m replaced by the measured floor: "
+                                            f"{self.height_m:.2f} m")
+                if not self.disagreeing:
+                    self.disagreeing = True
+                    return CalibrationEvent("disagrees", med, f"measured floor says camera height {med:.2f} m, "
+                                            f"stored {self.height_m:.2f} m: calibration may be stale (other user?)")
+                return None
+            self._disagree_since_s, self.disagreeing = None, False
+        if self.refresh_enabled and abs(h - self.height_m) <= REFRESH_MAX_DIFF_M:
+            new = refresh(self.height_m, h)
+            if new != self.height_m:
+                self.height_m = new
+                return CalibrationEvent("refreshed", new, "")
+        return None
+
+    def _adopt(self) -> CalibrationEvent | None:
+        if len(self._views) < ADOPT_FITS:
+            return None
+        hs = np.array([v[1] for v in self._views])
+        if float(hs.max() - hs.min()) > 2 * ADOPT_SPREAD_M or float(hs.std()) > ADOPT_SPREAD_M:
+            return None
+        self.height_m = round(float(np.median(hs)), 4)
+        self.calibrated = True
+        self._views.clear()
+        return CalibrationEvent("adopted", self.height_m,
+                                f"camera height {self.height_m:.3f} m from {len(hs)} floor fits while walking")

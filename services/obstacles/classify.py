@@ -30,6 +30,10 @@ LABELS = {"other": OTHER, "floor": FLOOR, "obstacle": OBSTACLE, "drop_off": DROP
 MIN_VALID_SHARE = 0.5
 #: Floor bins for the overhang test (metres): about a cane's sweep resolution.
 BIN_M = 0.15
+#: The floor tolerance is widened by this many sigmas of the floor plane's own uncertainty
+#: (added in quadrature): nothing where the depth fit saw the floor, a lot where the plane is the
+#: IMU prior alone (2 deg of attitude error is 7 cm at 2 m).
+PLANE_SIGMA_K = 2.0
 
 
 def downsample_depth(depth_m: np.ndarray, step: int) -> np.ndarray:
@@ -124,6 +128,14 @@ def geometry(grid: Intrinsics, depth_m: np.ndarray, plane: FloorPlane, cfg) -> G
     lateral = z * d_rt
     horiz = np.sqrt(forward * forward + lateral * lateral)
     tol = floor_tolerance_m(horiz, cfg.floor_tol_base_m, cfg.floor_tol_per_m, cfg.floor_tol_per_m2)
+    if plane.cov is not None and plane.basis is not None:
+        e1, e2 = (b.astype(np.float32) for b in plane.basis)
+        q1 = z * (e1[0] * xs + e1[1] * ys + e1[2])
+        q2 = z * (e2[0] * xs + e2[1] * ys + e2[2])
+        c = plane.cov.astype(np.float32)
+        var = (c[0, 0] + c[1, 1] * q1 * q1 + c[2, 2] * q2 * q2
+               + 2 * (c[0, 1] * q1 + c[0, 2] * q2 + c[1, 2] * q1 * q2))
+        tol = np.sqrt(tol * tol + np.float32(PLANE_SIGMA_K ** 2) * np.maximum(var, 0))
     return Geometry(z, valid, height, forward, lateral, horiz, d_up, d_fw, d_rt, tol.astype(np.float32))
 
 

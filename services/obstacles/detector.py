@@ -17,20 +17,27 @@ from schemas.messages import Hazard, Header, Obstacles
 from services.obstacles import classify as cl
 from services.obstacles.attitude import Attitude
 from services.obstacles.config import ObstaclesConfig
-from services.obstacles.floor import FloorPlane, Intrinsics, fit_floor, floor_tolerance_m
+from services.obstacles.floor import (FloorPlane, Intrinsics, PriorFit, fit_floor, fit_floor_prior, floor_tolerance_m,
+                                      prior_plane)
 from services.obstacles.hazards import Candidate, HazardTracker, find_candidates, sector_masks
 
 log = logging.getLogger(__name__)
 
 #: Less than this share of cells with depth: the camera is blind (covered, too close, glare).
 MIN_DEPTH_SHARE = 0.05
-#: Floor cells in the corridor needed to say "the floor is in view".
-MIN_FLOOR_CELLS = 25
+#: Floor cells in the corridor needed to say "the floor is in view" (about 0.3 % of the image)...
+MIN_FLOOR_CELLS = 60
+#: ... and the nearest of them (5th percentile) must be this close: looking at the horizon the
+#: first floor in view is 2.5 m ahead at pitch 0 with the D455's 64 deg vertical field of view;
+#: floor seen only beyond this is "barely in view" (what lies between is unseen).
+FLOOR_NEAR_MAX_M = 3.0
 #: Candidate floor cells for the fit lie within this band of the prior floor: the attitude
 #: error it may correct (tan ~4 deg per metre; the filter's p99 while walking is ~2.5 deg)
 #: plus head bob and noise.
 FIT_BAND_BASE_M = 0.06
 FIT_BAND_PER_M = 0.07
+#: Uncalibrated, the assumed height (user height minus a forehead mount) may be this far off.
+UNCALIBRATED_BAND_M = 0.3
 #: Cells farther than this (horizontal) are not used for the fit: their noise is large.
 FIT_MAX_DISTANCE_M = 3.5
 #: At most this many cells enter the fit (evenly strided).
@@ -72,6 +79,12 @@ class FrameResult:
     clear_ahead_m: float | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
     fitted_height_m: float | None = None  # a good depth fit's height (for the calibration refresh)
+    #: What the depth says the camera height is, even where that fit was rejected for disagreeing
+    #: with the calibration (a stale or another user's calibration), and how near the floor
+    #: supporting it is (horizontal, m; the 5th percentile of the corridor floor cells).
+    measured_height_m: float | None = None
+    fit_near_m: float | None = None
+    fit_cells: int = 0
 
     def angles_deg(self) -> tuple[float | None, float | None]:
         if self.plane is None:
@@ -91,6 +104,7 @@ class ObstacleDetector:
         self.tracker = HazardTracker(cfg.track_on_frames, cfg.track_window, cfg.track_off_frames)
         self.frames = 0
         self.fits_rejected = 0
+        self.last_fit: PriorFit | None = None
 
     def set_height(self, height_m: float, calibrated: bool = True) -> None:
         self.camera_height_m = float(height_m)
@@ -114,6 +128,8 @@ class ObstacleDetector:
             r = cells * (np.float32(right[0]) * xs + np.float32(right[1]) * ys + np.float32(right[2]))
             horiz = np.sqrt(f * f + r * r)
             band = FIT_BAND_BASE_M + FIT_BAND_PER_M * horiz + self._tol(horiz)
+            if not self.calibrated:
+                band = band + np.float32(UNCALIBRATED_BAND_M)
             sel = valid & (np.abs(height) < band) & (horiz < FIT_MAX_DISTANCE_M)
             sel &= ~beyond_a_step(height, sel)
             rows, cols = np.nonzero(sel)
@@ -121,13 +137,15 @@ class ObstacleDetector:
             rows, cols = rows[::step], cols[::step]
             z = cells[rows, cols].astype(np.float64)
             pts = np.stack([xs[0, cols] * z, ys[rows, 0] * z, z], axis=1)
-            fit = fit_floor(pts, horiz[rows, cols], up0, h0, self._tol, cfg.max_attitude_correction_deg,
-                            cfg.max_height_correction_m, self.calibrated, band[rows, cols])
+            fit, self.last_fit = fit_floor_prior(pts, horiz[rows, cols], up0, h0, self._tol,
+                                                 cfg.max_attitude_correction_deg, cfg.max_height_correction_m,
+                                                 self.calibrated, band[rows, cols])
             if fit is not None:
                 return fit
             self.fits_rejected += 1
-            return FloorPlane(up0, h0, "imu")
+            return prior_plane(up0, h0, self.calibrated)
         # No usable IMU: the floor from depth alone.
+        self.last_fit = None
         pts = cl.cell_points(self.grid, cells)
         sel = valid & (cells < FIT_MAX_DISTANCE_M + 1.0)
         p = pts[sel].astype(np.float64)
@@ -196,18 +214,28 @@ class ObstacleDetector:
         labels = cl.classify(geo, cfg)
         t3 = time.perf_counter()
         cands = find_candidates(geo, labels, cfg, plane.source, plane.height_m)
-        hazards = self.tracker.update(cands)
         t4 = time.perf_counter()
         ahead = sector_masks(geo, cfg)["ahead"]
         floor_ahead = ahead & (labels == cl.FLOOR)
-        floor_visible = int(floor_ahead.sum()) >= MIN_FLOOR_CELLS
+        n_floor = int(floor_ahead.sum())
+        near = float(np.percentile(geo.horiz_m[floor_ahead], 5)) if n_floor else None
+        confirmed = plane.source in ("imu+depth", "depth")  # the depth saw this floor, not the prior alone
+        floor_visible = confirmed and n_floor >= MIN_FLOOR_CELLS and near is not None and near <= FLOOR_NEAR_MAX_M
         clear = None
         if floor_visible:
-            far = float(np.percentile(geo.horiz_m[floor_ahead], 95))
-            hz_ahead = [h.distance_m for h in hazards if h.sector == "ahead"]
-            clear = round(min([far] + hz_ahead), 3)
+            clear = float(np.percentile(geo.horiz_m[floor_ahead], 95))
         else:
-            flags.insert(0, "floor not in view ahead")
+            flags.insert(0, "floor not in view ahead" if confirmed or self.last_fit is None or not self.last_fit.reason
+                         else f"floor not in view ahead ({self.last_fit.reason})")
+        if not confirmed:
+            # The floor the user stands on is not seen: where it ends cannot be judged, so no
+            # drop-off is reported from the prior plane alone (a pitch error of 2 deg puts the
+            # floor 7 cm low at 2 m). Raised things still are (their tolerance is widened by the
+            # prior's uncertainty, classify.geometry).
+            cands = [c for c in cands if c.kind != "drop_off"]
+        hazards = self.tracker.update(cands)
+        if floor_visible:
+            clear = round(min([clear] + [h.distance_m for h in hazards if h.sector == "ahead"]), 3)
         if imu_state != "ok":
             status = imu_state
         elif not floor_visible:
@@ -216,11 +244,15 @@ class ObstacleDetector:
             status = "uncalibrated"
         else:
             status = "ok"
-        fitted = plane.height_m if plane.source in ("imu+depth", "depth") and floor_visible else None
+        fitted = plane.height_m if confirmed and floor_visible else None
+        measured, fit_near, fit_cells = None, None, 0
+        lf = self.last_fit
+        if lf is not None and lf.plane is not None and lf.plane.inliers >= MIN_FLOOR_CELLS:
+            measured, fit_near, fit_cells = lf.plane.height_m, lf.near_m, lf.plane.inliers
         timings = {"downsample": (t1 - t0) * 1e3, "floor": (t2 - t1) * 1e3, "classify": (t3 - t2) * 1e3,
                    "hazards": (t4 - t3) * 1e3, "total": (time.perf_counter() - t0) * 1e3}
         return FrameResult(stamp_ns, status, "; ".join(flags), floor_visible, plane, labels, cands, hazards, clear,
-                           timings, fitted)
+                           timings, fitted, measured, fit_near, fit_cells)
 
     def message(self, res: FrameResult, header: Header) -> Obstacles:
         pitch, roll = res.angles_deg()

@@ -29,6 +29,7 @@ from schemas import images
 from schemas.keys import split_key
 from schemas.messages import Header
 from services.obstacles.attitude import AttitudeEstimator
+from services.obstacles.calibration import OnlineCalibration
 from services.obstacles.config import ObstaclesConfig
 from services.obstacles.detector import FrameResult, ObstacleDetector
 from services.obstacles.floor import Intrinsics
@@ -183,6 +184,8 @@ class Scorer:
         self.err_at_2m: list[float] = []
         self.frames = 0
         self.false_examples: list[dict] = []
+        self.false_by_kind: dict[str, int] = {}
+        self.clear_by_status: dict[str, int] = {}
 
     def _rec(self, kind: str) -> dict:
         return self.per.setdefault(kind, {"expected": 0, "found": 0, "errors": []})
@@ -197,6 +200,9 @@ class Scorer:
             self.clear_frames += 1
             self.clear_false_ahead += int(bool(ahead))
             self.clear_false_any += int(bool(reported))
+            self.clear_by_status[result.status] = self.clear_by_status.get(result.status, 0) + 1
+            for h in ahead:
+                self.false_by_kind[h.kind] = self.false_by_kind.get(h.kind, 0) + 1
             if ahead and len(self.false_examples) < 10:
                 self.false_examples.append({"seq": seq, "status": result.status,
                                             "reported": [(h.sector, h.kind, h.distance_m) for h in reported]})
@@ -242,6 +248,8 @@ class Scorer:
         out["false_hazard_frames_pct"] = pct(self.clear_false_ahead, self.clear_frames)
         out["false_any_sector_frames_pct"] = pct(self.clear_false_any, self.clear_frames)
         out["false_examples"] = self.false_examples
+        out["false_ahead_reports_by_kind"] = self.false_by_kind
+        out["clear_frames_by_status"] = self.clear_by_status
         out["distance_error_m_at_2m"] = round(float(np.mean(self.err_at_2m)), 4) if self.err_at_2m else None
         out["frames_scored"] = self.frames
         return out
@@ -253,12 +261,21 @@ class Scorer:
 
 
 class Runner:
-    """Feeds frames to the detector as the node does (IMU filter, stamps), collects results."""
+    """Feeds frames to the detector as the node does (IMU filter, stamps, and the same online
+    calibration: adopted from floor fits while walking, refreshed, replaced when the floor
+    disagrees), collects results. ``camera_height_m`` given = a fixed height, as the node's
+    ``--camera-height``; else a stored per-user height (``stored_height_m``) or none."""
 
-    def __init__(self, cfg: ObstaclesConfig, camera_height_m: float | None = None, calibrated: bool = False) -> None:
+    def __init__(self, cfg: ObstaclesConfig, camera_height_m: float | None = None, calibrated: bool = False,
+                 stored_height_m: float | None = None) -> None:
         self.cfg = cfg
-        self.camera_height_m = camera_height_m
-        self.calibrated = calibrated
+        self.fixed = camera_height_m is not None and calibrated
+        start = camera_height_m if camera_height_m is not None else stored_height_m
+        self.camera_height_m = start
+        self.calibrated = calibrated or stored_height_m is not None
+        self.online = OnlineCalibration(start if self.calibrated else None, cfg.default_camera_height_m(),
+                                        cfg.refresh_calibration)
+        self.calibration_events: list[dict] = []
         self.att = AttitudeEstimator(cfg.attitude_time_constant_s, cfg.imu_stale_s)
         self.det: ObstacleDetector | None = None
         self.times_ms: list[float] = []
@@ -276,6 +293,13 @@ class Runner:
         t0 = time.perf_counter()
         res = self.det.process(depth_m, stamp_ns, self.att.at(stamp_ns) if self.att.up is not None else None)
         self.times_ms.append((time.perf_counter() - t0) * 1e3)
+        if not self.fixed:
+            ev = self.online.update(res, stamp_ns * 1e-9)
+            if ev is not None:
+                self.det.set_height(self.online.height_m, self.online.calibrated)
+                if ev.kind != "refreshed":
+                    self.calibration_events.append({"frame": len(self.times_ms), "kind": ev.kind,
+                                                    "height_m": round(ev.height_m, 4), "message": ev.message})
         self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
         self.last = (res, color)
         score = len(res.hazards) * 10 + int(res.floor_visible)
@@ -455,10 +479,11 @@ def _run_sim(spec: str, runner: Runner, scorer: Scorer) -> dict:
     return labels.summary()
 
 
-def evaluate(source: str, cfg: ObstaclesConfig, camera_height_m: float | None = None) -> tuple[dict, Runner]:
+def evaluate(source: str, cfg: ObstaclesConfig, camera_height_m: float | None = None,
+             stored_height_m: float | None = None) -> tuple[dict, Runner]:
     scorer = Scorer()
     calibrated = camera_height_m is not None
-    runner = Runner(cfg, camera_height_m, calibrated)
+    runner = Runner(cfg, camera_height_m, calibrated, stored_height_m)
     extra: dict = {}
     if source.startswith("sim:"):
         extra = _run_sim(source, runner, scorer)
@@ -483,6 +508,8 @@ def evaluate(source: str, cfg: ObstaclesConfig, camera_height_m: float | None = 
         "ms_per_frame_median": round(float(np.median(t)), 3),
         "ms_per_frame_p99": round(float(np.percentile(t, 99)), 3),
         "statuses": runner.statuses,
+        "calibration": {"fixed_height_m": camera_height_m, "final_height_m": round(runner.det.camera_height_m, 4),
+                        "calibrated": runner.det.calibrated, "events": runner.calibration_events},
     })
     if runner.last is not None:
         res = runner.last[0]
@@ -524,11 +551,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", help="write the results here (JSON)")
     ap.add_argument("--overlay-out", help="write a PNG of floor and hazards over the colour frame")
     ap.add_argument("--camera-height", type=float, help="known camera height (m); else estimated from the depth")
+    ap.add_argument("--user", help="start from this user's stored calibration (read, never written), as the node")
+    ap.add_argument("--calibration-dir", help="where per-user calibrations live")
     ap.add_argument("--config", help="wayguide TOML config file")
     args = ap.parse_args(argv)
     setup_logging()
-    cfg = load_section(ObstaclesConfig, "obstacles", config_path(args.config))
-    out, runner = evaluate(args.recording, cfg, args.camera_height)
+    overrides = {"user": args.user, "calibration_dir": args.calibration_dir}
+    cfg = load_section(ObstaclesConfig, "obstacles", config_path(args.config), overrides)
+    stored = None
+    if args.user:
+        from services.obstacles.calibration import HeightStore
+
+        got = HeightStore(cfg.calibration_dir or None).load(cfg.user)
+        stored = got.camera_height_m if got else None
+    out, runner = evaluate(args.recording, cfg, args.camera_height, stored)
     if args.overlay_out:
         pick = runner.best[1:] if runner.best is not None else runner.last
         if pick is None or pick[1] is None:

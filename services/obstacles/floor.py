@@ -47,6 +47,19 @@ RANSAC_INLIER_M = 0.04
 RANSAC_BELOW_M = 0.12
 RANSAC_BELOW_PENALTY = 3
 RANSAC_MAX_BELOW_SHARE = 0.05
+#: The IMU + calibration prior of the depth fit (a MAP fit, not a free one): a strip of floor far
+#: ahead (looking up, a wall or a road close in front) determines "height minus distance x pitch"
+#: well but not height and pitch apart, and a free fit slides along that valley (seen: 11 cm and
+#: 2 deg off, the whole floor then a "drop-off"). The prior picks the plane nearest to it there.
+#: Attitude: the complementary filter's error while walking (rms 1-1.5 deg, p99 ~2.5 deg).
+PRIOR_ATTITUDE_SIGMA_DEG = 2.0
+#: Calibrated height: head bob (3-5 cm peak to peak) and posture.
+PRIOR_HEIGHT_SIGMA_M = 0.03
+#: Uncalibrated: the height is known only roughly (user height minus a forehead mount).
+UNCALIBRATED_HEIGHT_SIGMA_M = 0.3
+#: Depth cells are not independent measurements (stereo matching windows, smooth error
+#: patterns): against the prior the data weigh as at most this many independent points.
+FIT_EFFECTIVE_POINTS = 200
 
 
 @dataclass(frozen=True)
@@ -82,9 +95,32 @@ class FloorPlane:
     source: str  # "imu", "imu+depth", "depth", "none"
     inliers: int = 0
     residual_m: float | None = None
+    #: Covariance of (height, tilt along e1, tilt along e2) (m^2, rad^2), e1/e2 = ``basis``;
+    #: None = not known (depth-only fits). The floor height of a point P is then uncertain by
+    #: sqrt(J C J^T), J = (1, P.e1, P.e2): small where the depth saw floor, growing away from it.
+    cov: np.ndarray | None = None
+    basis: tuple[np.ndarray, np.ndarray] | None = None
+    #: How far the depth fit moved the prior (deg, m); None without a prior.
+    correction: tuple[float, float] | None = None
 
     def angles_deg(self) -> tuple[float, float]:
         return angles_from_up(self.up)
+
+
+def tangent_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors orthogonal to ``up`` and to each other."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(up, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(up, e1)
+
+
+def prior_plane(up: np.ndarray, height_m: float, height_known: bool) -> FloorPlane:
+    """The IMU + calibration plane alone, with its uncertainty."""
+    sh = PRIOR_HEIGHT_SIGMA_M if height_known else UNCALIBRATED_HEIGHT_SIGMA_M
+    sa = math.radians(PRIOR_ATTITUDE_SIGMA_DEG)
+    return FloorPlane(np.asarray(up, float), float(height_m), "imu", cov=np.diag([sh * sh, sa * sa, sa * sa]),
+                      basis=tangent_basis(np.asarray(up, float)))
 
 
 def up_dot_ray(intr: Intrinsics, up: np.ndarray) -> np.ndarray:
@@ -178,6 +214,47 @@ def irls_plane(points: np.ndarray, scale_m: np.ndarray, up0: np.ndarray, h0: flo
     return up, h, w
 
 
+def map_plane(points: np.ndarray, scale_m: np.ndarray, up0: np.ndarray, h0: float, sigma_h_m: float,
+              sigma_att_rad: float, iterations: int = IRLS_ITERATIONS + 1, first_scale_m: np.ndarray | None = None
+              ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Robust (Tukey IRLS) plane fit with a Gaussian prior on (h, up) around (h0, up0).
+
+    Each iteration linearises the residual ``h + P.up`` in (dh, a, b), ``up' = up + a e1 + b e2``,
+    and solves the weighted normal equations with the prior terms added (Gauss-Newton MAP).
+    ``first_scale_m`` (wider) is used first, halving towards ``scale_m`` (graduated non-convexity).
+    Returns (up, h, weights, covariance of (dh, a, b), (e1, e2)).
+    """
+    up0 = np.asarray(up0, float)
+    up, h = up0.copy(), float(h0)
+    prior_inf = np.diag([1.0 / sigma_h_m ** 2, 1.0 / sigma_att_rad ** 2, 1.0 / sigma_att_rad ** 2])
+    cov = np.linalg.inv(prior_inf)
+    e1, e2 = tangent_basis(up)
+    w = np.zeros(len(points))
+    for it in range(iterations + 1):
+        last = it == iterations
+        scale = scale_m
+        if first_scale_m is not None and not last:
+            scale = np.maximum(scale_m, first_scale_m * 0.5 ** it)
+        e1, e2 = tangent_basis(up)
+        r = h + points @ up
+        w = _tukey(r / scale)
+        n_in = float(np.count_nonzero(w > 0.05))
+        # Correlated cells: the data together weigh as at most FIT_EFFECTIVE_POINTS points.
+        wd = w / (scale * scale) * min(1.0, FIT_EFFECTIVE_POINTS / max(n_in, 1.0))
+        J = np.stack([np.ones(len(points)), points @ e1, points @ e2], axis=1)
+        A = (J * wd[:, None]).T @ J + prior_inf
+        g = -(J * wd[:, None]).T @ r
+        g += prior_inf @ np.array([h0 - h, up0 @ e1, up0 @ e2])
+        cov = np.linalg.inv(A)
+        if last:
+            break
+        dh, a, b = cov @ g
+        h += float(dh)
+        up = up + a * e1 + b * e2
+        up /= np.linalg.norm(up)
+    return up, h, w, cov, (e1, e2)
+
+
 def fit_floor(points: np.ndarray, horiz_m: np.ndarray, prior_up: np.ndarray | None, prior_h: float,
               tol_fn, max_angle_deg: float, max_dh_m: float, height_known: bool,
               band_m: np.ndarray | None = None) -> FloorPlane | None:
@@ -189,24 +266,46 @@ def fit_floor(points: np.ndarray, horiz_m: np.ndarray, prior_up: np.ndarray | No
     """
     if prior_up is None:
         return ransac_floor(points, prior_h if height_known else None, tol_fn)
+    return fit_floor_prior(points, horiz_m, prior_up, prior_h, tol_fn, max_angle_deg, max_dh_m, height_known,
+                           band_m)[0]
+
+
+@dataclass
+class PriorFit:
+    """What the depth said about the floor near the prior, accepted or not (for the status)."""
+
+    plane: FloorPlane | None  # the fit, unbounded (None: too little floor-like depth)
+    reason: str = ""  # why it was not accepted ("" = accepted)
+    near_m: float | None = None  # 5th percentile of the inliers' horizontal distance
+
+
+def fit_floor_prior(points: np.ndarray, horiz_m: np.ndarray, prior_up: np.ndarray, prior_h: float, tol_fn,
+                    max_angle_deg: float, max_dh_m: float, height_known: bool,
+                    band_m: np.ndarray | None = None) -> tuple[FloorPlane | None, PriorFit]:
+    """:func:`fit_floor` with a prior; also returns the unbounded fit and why it was rejected."""
     if len(points) < FIT_MIN_POINTS:
-        return None
+        return None, PriorFit(None, "too little floor-like depth")
     scale = tol_fn(horiz_m) * 0.6
     wide = (band_m if band_m is not None else 3 * scale) / TUKEY_C
-    up, h, w = irls_plane(points, scale, prior_up, prior_h, IRLS_ITERATIONS + 1, wide)
+    sigma_h = PRIOR_HEIGHT_SIGMA_M if height_known else UNCALIBRATED_HEIGHT_SIGMA_M
+    up, h, w, cov, basis = map_plane(points, scale, prior_up, prior_h, sigma_h, math.radians(PRIOR_ATTITUDE_SIGMA_DEG),
+                                     IRLS_ITERATIONS + 1, wide)
     inl = w > 0.05
     n_in = int(inl.sum())
-    if n_in < FIT_MIN_POINTS or not _spread_ok(points[inl], up):
-        return None
     angle = math.degrees(math.acos(float(np.clip(up @ prior_up, -1.0, 1.0))))
+    res = h + points[inl] @ up
+    plane = FloorPlane(up, h, "imu+depth", n_in, float(np.sqrt(np.mean(res * res))) if n_in else None, cov, basis,
+                       (round(angle, 3), round(h - prior_h, 4)))
+    near = float(np.percentile(horiz_m[inl], 5)) if n_in else None
+    if n_in < FIT_MIN_POINTS:
+        return None, PriorFit(plane, f"only {n_in} floor cells fit", near)
     if angle > max_angle_deg:
         log.debug("floor fit rejected: %.1f deg from the IMU (max %.1f)", angle, max_angle_deg)
-        return None
+        return None, PriorFit(plane, f"floor {angle:.1f} deg from the IMU (max {max_angle_deg:.1f})", near)
     if height_known and abs(h - prior_h) > max_dh_m:
         log.debug("floor fit rejected: height %.3f m vs calibrated %.3f m", h, prior_h)
-        return None
-    res = h + points[inl] @ up
-    return FloorPlane(up, h, "imu+depth", n_in, float(np.sqrt(np.mean(res * res))))
+        return None, PriorFit(plane, f"floor in view {h - prior_h:+.2f} m from the calibrated height", near)
+    return plane, PriorFit(plane, "", near)
 
 
 def ransac_floor(points: np.ndarray, known_h: float | None, tol_fn, seed: int = 0,

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from schemas.messages import Hazard
-from services.obstacles.classify import DROP_OFF, OBSTACLE, OVERHANG, UNKNOWN, WALL, Geometry
+from services.obstacles.classify import DROP_OFF, FLOOR, OBSTACLE, OVERHANG, UNKNOWN, WALL, Geometry
 
 SECTORS = ("left", "ahead", "right")
 #: Cells of a cluster must lie within this window of horizontal distance (metres).
@@ -87,7 +87,12 @@ def find_candidates(geo: Geometry, labels: np.ndarray, cfg, plane_source: str, p
     out: list[Candidate] = []
     masks = sector_masks(geo, cfg)
     raised_all = (labels == OBSTACLE) | (labels == OVERHANG)
-    drop_all = labels == DROP_OFF
+    # A drop-off is where the floor *ends*: floor at the user's level must be seen nearer in the
+    # same image column (within one column either side, for roll). Lower ground with no floor
+    # before it (a road seen from the kerb looking up, the floor strip under a wall with a few
+    # degrees of attitude error) cannot be told from an attitude or height error, and its edge
+    # is not in view: it is not reported as a drop-off (the status says the floor is not in view).
+    drop_all = (labels == DROP_OFF) & floor_nearer_in_column(labels == FLOOR)
     cross_scale = _crossing_scale(geo, plane_h)
     cross_horiz = geo.horiz_m * cross_scale
     cross_near = cross_horiz <= cfg.max_hazard_distance_m
@@ -139,6 +144,16 @@ def find_candidates(geo: Geometry, labels: np.ndarray, cfg, plane_source: str, p
     unk = _unknown_ahead(geo, labels, cfg, plane_h)
     if unk is not None:
         out.append(unk)
+    return out
+
+
+def floor_nearer_in_column(floor: np.ndarray) -> np.ndarray:
+    """Cells with a floor cell below them (nearer, lower rows) in their column or a neighbour."""
+    below = np.zeros(floor.shape, bool)
+    below[:-1] = np.maximum.accumulate(floor[::-1], axis=0)[::-1][1:]
+    out = below.copy()
+    out[:, 1:] |= below[:, :-1]
+    out[:, :-1] |= below[:, 1:]
     return out
 
 

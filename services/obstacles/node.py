@@ -16,7 +16,6 @@ import argparse
 import logging
 import threading
 import time
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -50,10 +49,6 @@ OVERLAY_EVERY = 30
 CALIBRATION_SAVE_PERIOD_S = 30.0
 #: --calibrate: give up after this many frames without a good looking-down frame.
 CALIBRATION_MAX_FRAMES = 300
-#: Uncalibrated: adopt the height of this many good depth floor fits in a row (about 3 s) when
-#: they agree within WALKING_CALIBRATION_SPREAD_M (the user never did the looking-down step).
-WALKING_CALIBRATION_FITS = 90
-WALKING_CALIBRATION_SPREAD_M = 0.03
 
 
 class ObstaclesNode:
@@ -85,7 +80,8 @@ class ObstaclesNode:
         self.seq = 0
         self.counters = {"frames": 0, "published": 0, "speech": 0, "errors": 0, "no_info": 0, "imu_batches": 0}
         self._last_save = 0.0
-        self._walk_fits: deque[float] = deque(maxlen=WALKING_CALIBRATION_FITS)
+        self.online = cal.OnlineCalibration(self.height_m, cfg.default_camera_height_m(), cfg.refresh_calibration)
+        self.calibration_note = ""  # said in the heartbeat while the measured floor disagrees
         self._dirty = False
         self.heartbeat = Heartbeat(bus, SERVICE, lambda: dict(self.counters))
 
@@ -163,9 +159,10 @@ class ObstaclesNode:
         for req in self.speech.requests(res.hazards, time.monotonic(), hdr):
             self.bus.publish("voice/request", req)
             self.counters["speech"] += 1
-        state = "ok" if res.status == "ok" else "degraded"
-        self.heartbeat.set(state, res.detail if state != "ok" else "")
         self._refresh(res, det)
+        state = "ok" if res.status == "ok" and not self.calibration_note else "degraded"
+        detail = "; ".join(x for x in (res.detail, self.calibration_note) if x)
+        self.heartbeat.set(state, detail if state != "ok" else "")
         self._overlay(res)
 
     def _calibrate(self, depth, det: ObstacleDetector, att) -> None:
@@ -176,6 +173,8 @@ class ObstaclesNode:
             log.info("calibrated %r: camera height %.3f m (%s)", self.cfg.user, stored.camera_height_m, result.method)
             self.height_m, self.calibrated, self.calibrating = stored.camera_height_m, True, False
             det.set_height(stored.camera_height_m, True)
+            self.online = cal.OnlineCalibration(stored.camera_height_m, stored.camera_height_m,
+                                                self.cfg.refresh_calibration)
         elif self.calib_frames % 30 == 1:
             log.info("calibration: %s", result.reason)
         if self.calibrating and self.calib_frames >= CALIBRATION_MAX_FRAMES:
@@ -183,43 +182,36 @@ class ObstaclesNode:
             self.calibrating = False
 
     def _refresh(self, res, det: ObstacleDetector) -> None:
-        if not self.calibrated:
-            self._walking_calibration(res, det)
+        """The online calibration (shared with the offline eval): adopt, refresh, say, replace."""
+        if self.cfg.camera_height_m > 0:
+            return  # a height given on the command line is the user's word: never changed
+        ev = self.online.update(res, res.stamp_ns * 1e-9)
+        if ev is None:
             return
-        if not (self.cfg.refresh_calibration and self.calibrated and res.fitted_height_m is not None
-                and res.status == "ok" and not res.hazards):
+        det.set_height(self.online.height_m, self.online.calibrated)
+        self.height_m, self.calibrated = self.online.height_m, self.online.calibrated
+        if ev.kind == "disagrees":
+            log.warning("calibration of %r: %s", self.cfg.user, ev.message)
+            self.calibration_note = ev.message
+            self.heartbeat.set("degraded", ev.message)
             return
-        new = cal.refresh(det.camera_height_m, res.fitted_height_m)
-        if new != det.camera_height_m:
-            det.set_height(new, True)
-            self.height_m = new
-            self._dirty = True
+        self.calibration_note = ""
+        if ev.kind in ("adopted", "replaced"):
+            log.log(logging.WARNING if ev.kind == "replaced" else logging.INFO, "calibration of %r: %s",
+                    self.cfg.user, ev.message)
+            prev = self.store.load(self.cfg.user)
+            self.store.save(cal.UserCalibration(self.cfg.user, round(ev.height_m, 4),
+                                                "walking_fit" if ev.kind == "adopted" else "replaced_by_floor",
+                                                time.time(), (prev.samples if prev else 0) + 1))
+            return
+        self._dirty = True
         now = time.monotonic()
-        if self._dirty and now - self._last_save > CALIBRATION_SAVE_PERIOD_S:
+        if now - self._last_save > CALIBRATION_SAVE_PERIOD_S:
             self._last_save = now
             self._dirty = False
             prev = self.store.load(self.cfg.user)
-            self.store.save(cal.UserCalibration(self.cfg.user, round(new, 4), "refresh", time.time(),
+            self.store.save(cal.UserCalibration(self.cfg.user, round(self.online.height_m, 4), "refresh", time.time(),
                                                 (prev.samples if prev else 0) + 1))
-
-    def _walking_calibration(self, res, det: ObstacleDetector) -> None:
-        """No stored height: adopt a steady height from the depth floor fits (IMU + depth)."""
-        if res.fitted_height_m is None or res.plane is None or res.plane.source != "imu+depth":
-            self._walk_fits.clear()
-            return
-        self._walk_fits.append(res.fitted_height_m)
-        if len(self._walk_fits) < WALKING_CALIBRATION_FITS:
-            return
-        hs = np.array(self._walk_fits)
-        if float(hs.max() - hs.min()) > 2 * WALKING_CALIBRATION_SPREAD_M or float(hs.std()) > WALKING_CALIBRATION_SPREAD_M:
-            self._walk_fits.popleft()
-            return
-        h = round(float(np.median(hs)), 4)
-        result = cal.CalibrationResult(True, h, 1.0, 1.0, "walking_fit")
-        stored = self.store.store_result(self.cfg.user, result)
-        log.info("calibrated %r from %d floor fits while walking: camera height %.3f m", self.cfg.user, len(hs), h)
-        self.height_m, self.calibrated = stored.camera_height_m, True
-        det.set_height(stored.camera_height_m, True)
 
     def _overlay(self, res) -> None:
         if self.overlay_dir is None:

@@ -113,7 +113,7 @@ def test_calibrate_stores_the_height(tmp_path):
 
 
 def test_uncalibrated_user_gets_a_height_from_walking_fits(tmp_path):
-    from services.obstacles.node import WALKING_CALIBRATION_FITS
+    from services.obstacles.calibration import ADOPT_FITS as WALKING_CALIBRATION_FITS
 
     net = FakeNetwork()
     bus, feeder = FakeBus("wg0", net), FakeBus("wg0", net)
