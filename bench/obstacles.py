@@ -307,6 +307,7 @@ def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbo
                 continue  # the hazard is not in view in the corridor: not scored (pose redrawn)
             rec["in_view"] += 1
             d_true = t_last["ahead"]
+            rec.setdefault("poses", []).append((d_true, pitch, roll))
             want = GROUP[EXPECTED_KIND[kind]]
             tol = max(MATCH_ABS_M, MATCH_REL * d_true)
             match = [hz for hz in reported if hz.sector == "ahead" and GROUP[hz.kind] == want
@@ -346,6 +347,7 @@ def run(per_type: int, clear_frames: int, seed: int, cfg: ObstaclesConfig, verbo
             print(kind, {k: v for k, v in rec.items() if k not in ("errors", "err_at_2m", "misses")}, file=sys.stderr)
     out = summarize(per, times, all_reports)
     out.update(retime(timing_set, cfg, intr))
+    out["targets"] = targets(out)
     return out
 
 
@@ -381,8 +383,13 @@ def summarize(per: dict, times: list[float], all_reports: dict) -> dict:
             continue
         errs = np.abs(np.array(rec["errors"])) if rec["errors"] else np.array([np.nan])
         all_err2 += rec["err_at_2m"]
+        poses = np.array(rec.get("poses") or [(np.nan,) * 3])
         out["types"][kind] = {
             "scenes_in_view": rec["in_view"],
+            "frames": rec["in_view"] * TRACK_FRAMES,
+            "distance_m_range": [round(float(np.nanmin(poses[:, 0])), 2), round(float(np.nanmax(poses[:, 0])), 2)],
+            "pitch_deg_range": [round(float(np.nanmin(poses[:, 1])), 1), round(float(np.nanmax(poses[:, 1])), 1)],
+            "roll_deg_range": [round(float(np.nanmin(poses[:, 2])), 1), round(float(np.nanmax(poses[:, 2])), 1)],
             "recall_pct": _pct(rec["hit"], rec["in_view"]),
             "recall_within_3m_pct": _pct(rec["hit_3m"], rec["n_3m"]),
             "single_frame_recall_pct": _pct(rec["single_hit"], rec["in_view"]),
@@ -407,26 +414,70 @@ def summarize(per: dict, times: list[float], all_reports: dict) -> dict:
     return out
 
 
+#: The issue's targets (#4): recall within 3 m for obstacles >= 10 cm and drop-offs >= 10 cm,
+#: overhangs, false hazards on clear floor, distance error at 2 m, time per frame on one core.
+TARGETS = {"box": 99.0, "pole": 99.0, "wall": 99.0, "person": 99.0, "curb": 99.0, "stairs": 99.0, "overhang": 95.0}
+TARGET_FALSE_PCT = 1.0
+TARGET_ERR_2M_M = 0.05
+TARGET_MS = 10.0
+
+
+def targets(res: dict) -> list[dict]:
+    """Each target against the measured value (and whether it is met)."""
+    rows = []
+    for kind, want in TARGETS.items():
+        v = res["types"].get(kind)
+        if v is None:
+            continue
+        got = v["recall_within_3m_pct"]
+        rows.append({"what": f"{kind} recall within 3 m (%)", "target": f">= {want}", "measured": got,
+                     "met": got is not None and got >= want})
+    if res["clear"]:
+        got = res["false_hazard_frames_pct"]
+        rows.append({"what": "clear floor frames with a false hazard (%)", "target": f"< {TARGET_FALSE_PCT}",
+                     "measured": got, "met": got is not None and got < TARGET_FALSE_PCT})
+    got = res["distance_error_m_at_2m"]
+    rows.append({"what": "distance error at 2 m (m)", "target": f"< {TARGET_ERR_2M_M}", "measured": got,
+                 "met": got is not None and got < TARGET_ERR_2M_M})
+    for key, label in (("ms_per_frame_median", "median"), ("ms_per_frame_p99", "p99")):
+        got = res.get(key)
+        rows.append({"what": f"ms per 640x480 frame, one core, {label} (shared CPU)", "target": f"< {TARGET_MS}",
+                     "measured": got, "met": got is not None and got < TARGET_MS})
+    for key, label in (("ms_per_frame_best_of_repeats_median", "median"), ("ms_per_frame_best_of_repeats_p99", "p99")):
+        got = res.get(key)
+        if got is not None:
+            rows.append({"what": f"ms per frame, best of {res.get('retime_repeats')} re-runs, {label}",
+                         "target": f"< {TARGET_MS}", "measured": got, "met": got < TARGET_MS})
+    return rows
+
+
 def print_table(res: dict) -> None:
-    hdr = f"{'type':<9} {'n':>4} {'recall%':>8} {'<=3m%':>7} {'1frame%':>8} {'prec%':>7} {'kind%':>6} {'err med':>8} {'err p95':>8} {'err@2m':>7}"
+    hdr = f"{'type':<9} {'frames':>5} {'recall%':>8} {'<=3m%':>7} {'1frame%':>8} {'prec%':>7} {'kind%':>6} {'err med':>8} {'err p95':>8} {'err@2m':>7}"
     print(hdr)
     print("-" * len(hdr))
     for k, v in res["types"].items():
         e2 = "-" if v["distance_error_m_at_2m"] is None else f"{v['distance_error_m_at_2m']:.3f}"
-        print(f"{k:<9} {v['scenes_in_view']:>4} {v['recall_pct']:>8} {v['recall_within_3m_pct']:>7} "
+        print(f"{k:<9} {v['frames']:>5} {v['recall_pct']:>8} {v['recall_within_3m_pct']:>7} "
               f"{v['single_frame_recall_pct']:>8} {v['precision_pct']:>7} {v['kind_accuracy_pct']:>6} "
               f"{v['distance_error_median_m']:>8.3f} {v['distance_error_p95_m']:>8.3f} {e2:>7}")
+    for k, v in res["types"].items():
+        print(f"  {k:<9} scored at {v['distance_m_range'][0]}-{v['distance_m_range'][1]} m, pitch "
+              f"{v['pitch_deg_range'][0]}..{v['pitch_deg_range'][1]} deg, roll {v['roll_deg_range'][0]}.."
+              f"{v['roll_deg_range'][1]} deg")
     c = res["clear"]
-    if not c:
-        return
-    print(f"clear floor: {c['frames']} scenes, false hazard in {c['false_hazard_frames']} "
-          f"({c['false_hazard_frames_pct']}%)")
+    if c:
+        print(f"clear floor: {c['frames']} scenes, false hazard in {c['false_hazard_frames']} "
+              f"({c['false_hazard_frames_pct']}%)")
     print(f"precision over all reports: {res['precision_overall_pct']}%; distance error at 2 m: "
           f"{res['distance_error_m_at_2m']} m")
     print(f"detector ms/frame (640x480, one thread, shared noisy CPU): median {res['ms_per_frame_median']}, "
           f"p99 {res['ms_per_frame_p99']} over {res['frames_timed']} frames; best of {res.get('retime_repeats')} "
           f"re-runs: median {res.get('ms_per_frame_best_of_repeats_median')}, "
           f"p99 {res.get('ms_per_frame_best_of_repeats_p99')} ({res.get('frames_retimed')} frames)")
+    print()
+    print(f"{'target':<58} {'wanted':>8} {'measured':>9}  met")
+    for row in res.get("targets", []):
+        print(f"{row['what']:<58} {row['target']:>8} {str(row['measured']):>9}  {'yes' if row['met'] else 'NO'}")
 
 
 def main(argv: list[str] | None = None) -> int:

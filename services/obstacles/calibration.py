@@ -181,6 +181,9 @@ CLEAR_VIEW_MIN_CELLS = 300
 #: seen from the kerb: looking 16 deg down the first floor in view is 1.4 m ahead) ...
 CLEAR_VIEW_NEAR_M = 1.2
 #: ... and no hazard reported ahead (a step in view makes the fit ambiguous).
+#: Uncalibrated, any measured height is better than the assumed one: the first floor in view may
+#: be this far (walking, the head looks 5-25 deg down: the floor starts 1.1-2.1 m ahead).
+ADOPT_NEAR_M = 2.5
 #: Uncalibrated: adopt the median of this many clear-view heights (about 3 s at 30 fps) once they
 #: agree within ADOPT_SPREAD_M (the user never did the looking-down step).
 ADOPT_FITS = 90
@@ -219,13 +222,13 @@ class OnlineCalibration:
         self.disagreeing = False
 
     @staticmethod
-    def clear_view(res) -> bool:
+    def clear_view(res, near_m: float = CLEAR_VIEW_NEAR_M) -> bool:
         return (res.measured_height_m is not None and res.fit_cells >= CLEAR_VIEW_MIN_CELLS
-                and res.fit_near_m is not None and res.fit_near_m <= CLEAR_VIEW_NEAR_M
+                and res.fit_near_m is not None and res.fit_near_m <= near_m
                 and not any(h.sector == "ahead" for h in res.hazards))
 
     def update(self, res, stamp_s: float) -> CalibrationEvent | None:
-        if not self.clear_view(res):
+        if not self.clear_view(res, CLEAR_VIEW_NEAR_M if self.calibrated else ADOPT_NEAR_M):
             return None
         h = float(res.measured_height_m)
         self._views.append((stamp_s, h))

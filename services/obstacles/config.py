@@ -67,8 +67,11 @@ class ObstaclesConfig:
     attitude_time_constant_s: float = 2.5
     #: The depth floor fit may correct the IMU attitude by at most this much ...
     max_attitude_correction_deg: float = 8.0
-    #: ... and the calibrated camera height by at most this much (head bob is 3-5 cm).
-    max_height_correction_m: float = 0.10
+    #: ... and the calibrated camera height by at most this much: head bob is 3-5 cm peak to
+    #: peak, the calibration good to ~2 cm. A floor farther off than this is not the floor the
+    #: user stands on (the road seen from a 10-17 cm kerb: the fit lands 7-12 cm off) or the
+    #: calibration is stale (the online calibration says so and replaces it).
+    max_height_correction_m: float = 0.07
 
     # --- tracking and speech ------------------------------------------------------------------
     #: A hazard is raised when seen in track_on_frames of the last track_window frames ...

@@ -16,6 +16,7 @@ import numpy as np
 from schemas.messages import Hazard, Header, Obstacles
 from services.obstacles import classify as cl
 from services.obstacles.attitude import Attitude
+from services.obstacles.calibration import CLEAR_VIEW_MIN_CELLS, CLEAR_VIEW_NEAR_M
 from services.obstacles.config import ObstaclesConfig
 from services.obstacles.floor import (FloorPlane, Intrinsics, PriorFit, fit_floor, fit_floor_prior, floor_tolerance_m,
                                       prior_plane)
@@ -47,8 +48,9 @@ FIT_MAX_POINTS = 2500
 #: Without a floor: what is within this angle of the optical axis and this range is reported.
 BLIND_ROWS_DEG = 15.0
 BLIND_RANGE_M = 3.0
-#: A jump of the floor height between two vertically adjacent cells larger than this is a step
-#: (curb, stair): smooth attitude errors change it by ~1 cm per cell at most, noise less.
+#: A jump of the floor height between two nearby cells of a column (up to two candidates apart)
+#: larger than this is a step (curb, stair): smooth attitude errors change it by ~1 cm per cell
+#: at most, noise less.
 STEP_JUMP_M = 0.06
 
 
@@ -56,14 +58,28 @@ def beyond_a_step(height_m: np.ndarray, candidate: np.ndarray) -> np.ndarray:
     """Cells farther up their column than the first step from the bottom of the image.
 
     The floor the user stands on is the one reached from the bottom of the view without a step;
-    fitting the plane across a curb would tilt it between the two levels and hide the curb.
+    fitting the plane across a curb would tilt it between the two levels and hide the curb (or,
+    with more road than pavement in view, take the road for the floor). Each candidate cell is
+    compared with the previous *and* the one-before-previous candidate below it in its column,
+    skipping cells that are not candidates: the block mean spreads a kerb edge over two cells
+    (each a half step) and the edge often has no depth at all.
     """
-    hh = np.where(candidate, height_m, np.nan)
-    jump = np.zeros(height_m.shape, bool)
+    H, W = height_m.shape
+    rev = np.where(candidate, height_m, np.nan)[::-1]  # row 0 = the bottom of the image
+    valid = candidate[::-1]
+    rows = np.arange(H)[:, None]
+    cols = np.arange(W)[None, :]
+    last = np.where(valid, rows, -1)
+    np.maximum.accumulate(last, axis=0, out=last)  # the last candidate at or below each cell
+    p1 = np.full_like(last, -1)
+    p1[1:] = last[:-1]  # strictly below
+    p2 = np.where(p1 >= 0, p1[np.maximum(p1, 0), cols], -1)
     with np.errstate(invalid="ignore"):
-        jump[:-1] = np.abs(hh[:-1] - hh[1:]) > STEP_JUMP_M
-    # From the bottom row upwards: once a column has had a step, everything above is beyond it.
-    return np.maximum.accumulate(jump[::-1], axis=0)[::-1]
+        h1 = np.where(p1 >= 0, rev[np.maximum(p1, 0), cols], np.nan)
+        h2 = np.where(p2 >= 0, rev[np.maximum(p2, 0), cols], np.nan)
+        jump = valid & ((np.abs(rev - h1) > STEP_JUMP_M) | (np.abs(rev - h2) > STEP_JUMP_M))
+    # From the bottom row upwards: once a column has had a step, everything from it up is beyond.
+    return np.maximum.accumulate(jump, axis=0)[::-1]
 
 
 @dataclass
@@ -104,6 +120,7 @@ class ObstacleDetector:
         self.tracker = HazardTracker(cfg.track_on_frames, cfg.track_window, cfg.track_off_frames)
         self.frames = 0
         self.fits_rejected = 0
+        self.height_overrides = 0
         self.last_fit: PriorFit | None = None
 
     def set_height(self, height_m: float, calibrated: bool = True) -> None:
@@ -142,6 +159,15 @@ class ObstacleDetector:
                                                  self.calibrated, band[rows, cols])
             if fit is not None:
                 return fit
+            lf = self.last_fit
+            if lf.height_disagrees and lf.plane.inliers >= CLEAR_VIEW_MIN_CELLS and lf.near_m is not None \
+                    and lf.near_m <= CLEAR_VIEW_NEAR_M:
+                # The floor right under the feet is clearly seen at another height than the
+                # calibration says: the calibration is stale (another user, a changed mount), not
+                # the floor. Classify on the measured floor (a stored height 12 cm too high made
+                # the whole floor a 12 cm "obstacle"); the online calibration says and replaces it.
+                self.height_overrides += 1
+                return lf.plane
             self.fits_rejected += 1
             return prior_plane(up0, h0, self.calibrated)
         # No usable IMU: the floor from depth alone.
@@ -210,6 +236,8 @@ class ObstacleDetector:
             status = imu_state if imu_state != "ok" else "floor_not_in_view"
             return FrameResult(stamp_ns, status, "; ".join(["no floor found in the depth"] + flags), False, None,
                                labels, cands, hazards, None, {"total": (time.perf_counter() - t0) * 1e3})
+        if self.last_fit is not None and plane is self.last_fit.plane and self.last_fit.reason:
+            flags.append(f"{self.last_fit.reason}: using the measured floor")
         geo = cl.geometry(self.grid, cells, plane, cfg)
         labels = cl.classify(geo, cfg)
         t3 = time.perf_counter()

@@ -48,6 +48,10 @@ MATCH_ABS_M = 0.35
 MATCH_REL = 0.15
 #: Frames whose truth has nothing within this horizontal range count as clear floor.
 CLEAR_RANGE_M = 5.0
+#: A vehicle of SimTruth.vehicles counts as seen with at least this many pixels in the front
+#: camera (a car passing right in front of the kerb fills most of the view: it is a real
+#: obstacle, not a false alarm on a "clear" frame).
+VEHICLE_MIN_PX = 2000
 #: How long playback may take to deliver the frames of a bag before giving up.
 BAG_TIMEOUT_S = 10.0
 
@@ -164,6 +168,28 @@ def _read_bag_once(path: Path):
 # ------------------------------------------------------------------------------------------
 
 
+def vehicle_truth(vehicles: list[dict], camera_xy: tuple[float, float] | None, heading_deg: float | None) -> list[dict]:
+    """SimTruth.vehicles as raised hazards: nearest point of the vehicle's footprint (horizontal),
+    "ahead" when the footprint crosses the walking line. Vehicles run along x (the road)."""
+    if camera_xy is None or heading_deg is None:
+        return []
+    out = []
+    c, s_ = math.cos(math.radians(heading_deg)), math.sin(math.radians(heading_deg))
+    for v in vehicles:
+        px = (v.get("visible_px") or {}).get("front") or 0
+        x, y = v["position_m"][0] - camera_xy[0], v["position_m"][1] - camera_xy[1]
+        f, l = x * c + y * s_, -x * s_ + y * c  # forward, left of the walker
+        # Axis-aligned footprint (length along x, width along y), in the walker's frame for the
+        # usual headings along y: the nearest point of the rectangle.
+        dx = max(0.0, abs(x) - v["length_m"] / 2)
+        dy = max(0.0, abs(y) - v["width_m"] / 2)
+        rng = math.hypot(dx, dy)
+        ahead = math.hypot(dx, dy) if f > 0 and abs(l) <= v["length_m"] / 2 + 0.45 else None
+        out.append({"id": v["id"], "kind": "obstacle", "subtype": "vehicle", "range_m": rng, "ahead_m": ahead,
+                    "in_view": px >= VEHICLE_MIN_PX})
+    return out
+
+
 class Scorer:
     """Per-frame scoring against SimTruth.
 
@@ -185,15 +211,20 @@ class Scorer:
         self.frames = 0
         self.false_examples: list[dict] = []
         self.false_by_kind: dict[str, int] = {}
+        self.missed_examples: list[dict] = []
         self.clear_by_status: dict[str, int] = {}
 
     def _rec(self, kind: str) -> dict:
         return self.per.setdefault(kind, {"expected": 0, "found": 0, "errors": []})
 
-    def add(self, result: FrameResult, truth: list[dict], seq: int | None = None) -> None:
+    def add(self, result: FrameResult, truth: list[dict], seq: int | None = None,
+            vehicles: list[dict] | None = None, camera_xy: tuple[float, float] | None = None,
+            heading_deg: float | None = None) -> None:
         self.frames += 1
+        truth = list(truth) + vehicle_truth(vehicles or [], camera_xy, heading_deg)
         visible = [t for t in truth if t.get("in_view")]
-        near = [t for t in visible if (t.get("range_m") or 1e9) <= CLEAR_RANGE_M]
+        # range 0 = the user is inside the hazard's footprint (on the road below a kerb): near.
+        near = [t for t in visible if t.get("range_m") is not None and t["range_m"] <= CLEAR_RANGE_M]
         reported = list(result.hazards)
         ahead = [h for h in reported if h.sector == "ahead"]
         if not near:
@@ -221,6 +252,10 @@ class Scorer:
                 rec["errors"].append(m[0].distance_m - d)
                 if 1.5 <= d <= 2.5:
                     self.err_at_2m.append(abs(m[0].distance_m - d))
+            elif len(self.missed_examples) < 40:
+                self.missed_examples.append({"seq": seq, "kind": t.get("subtype") or t["kind"], "ahead_m": round(d, 3),
+                                             "status": result.status,
+                                             "reported": [(h.sector, h.kind, h.distance_m) for h in reported]})
         for h in reported:
             self.reports_by_kind[h.kind] = self.reports_by_kind.get(h.kind, 0) + 1
             tol = max(0.5, 0.2 * h.distance_m)
@@ -248,6 +283,7 @@ class Scorer:
         out["false_hazard_frames_pct"] = pct(self.clear_false_ahead, self.clear_frames)
         out["false_any_sector_frames_pct"] = pct(self.clear_false_any, self.clear_frames)
         out["false_examples"] = self.false_examples
+        out["missed_examples"] = self.missed_examples
         out["false_ahead_reports_by_kind"] = self.false_by_kind
         out["clear_frames_by_status"] = self.clear_by_status
         out["distance_error_m_at_2m"] = round(float(np.mean(self.err_at_2m)), 4) if self.err_at_2m else None
@@ -350,15 +386,34 @@ def _run_mcap(path: Path, runner: Runner, scorer: Scorer) -> None:
                 process(*held)
             held = (msg, color)
         elif suffix == "sim/truth":
-            truths[msg.header.seq] = msg.hazards
+            truths[msg.header.seq] = msg
         for seq in [s for s in pending if s in truths]:
-            scorer.add(pending.pop(seq), truths.pop(seq), seq)
+            _score(scorer, pending.pop(seq), truths.pop(seq), seq)
     if held is not None:
         process(*held)
         for seq in [s for s in pending if s in truths]:
-            scorer.add(pending.pop(seq), truths.pop(seq), seq)
+            _score(scorer, pending.pop(seq), truths.pop(seq), seq)
     if bad:
         log.warning("%d malformed messages skipped", bad)
+
+
+def heading_from_orientation(q_xyzw) -> float | None:
+    """Walking heading (deg, CCW from +x) from the camera orientation: its optical axis on the floor."""
+    if not q_xyzw or len(q_xyzw) != 4:
+        return None
+    x, y, z, w = q_xyzw
+    zx, zy = 2 * (x * z + y * w), 2 * (y * z - x * w)  # third column of R (camera z in the world)
+    # Looking straight down the optical axis has no heading: use the image-up direction (-y).
+    if math.hypot(zx, zy) < 0.2:
+        zx, zy = -2 * (x * y - z * w), -(1 - 2 * (x * x + z * z))
+    return math.degrees(math.atan2(zy, zx))
+
+
+def _score(scorer: Scorer, res: FrameResult, truth, seq: int) -> None:
+    pos = list(getattr(truth, "position_m", None) or [])
+    scorer.add(res, truth.hazards, seq, getattr(truth, "vehicles", None) or [],
+               (pos[0], pos[1]) if len(pos) >= 2 else None,
+               heading_from_orientation(getattr(truth, "orientation_xyzw", None)))
 
 
 class LabelTruth:
@@ -414,8 +469,12 @@ class LabelTruth:
         hz = np.hypot(f, l)
         hgt = pw[:, 2] - ground
         head = self.cfg.user_height_m + self.cfg.head_margin_m
-        raised = ~np.isin(tags, ("floor", "ceiling", "sky")) & (hgt < head) & (f > 0)
-        drop = np.isin(tags, ("floor", "stairs")) & (hgt < -self.DROP_MIN_M) & (f > 0)
+        ground_like = np.isin(tags, ("floor", "stairs"))
+        # Raised: anything standing below head height, and ground higher than the user's own
+        # (the far kerb seen from the road: a step up is a real obstacle).
+        raised = ((~np.isin(tags, ("floor", "ceiling", "sky")) | (ground_like & (hgt > self.DROP_MIN_M * 2)))
+                  & (hgt < head) & (f > 0))
+        drop = ground_like & (hgt < -self.DROP_MIN_M) & (f > 0)
         out: dict[str, dict[str, float]] = {"raised": {}, "drop": {}}
         for sector, m in _sector_of(l, self.cfg).items():
             for name, sel in (("raised", raised), ("drop", drop)):
@@ -474,7 +533,10 @@ def _run_sim(spec: str, runner: Runner, scorer: Scorer) -> dict:
         if fr.imu:
             runner.att.update([s[0] for s in fr.imu], [s[1] for s in fr.imu], [s[2] for s in fr.imu])
         res = runner.frame(fr.depth_mm.astype(np.float32) * np.float32(sim.depth_units_m), fr.stamp_ns, fr.color_bgr)
-        scorer.add(res, fr.truth.get("hazards", []), fr.seq)
+        t = fr.truth
+        pos = t.get("position_m") or [0.0, 0.0]
+        scorer.add(res, t.get("hazards", []), fr.seq, t.get("vehicles") or [], (pos[0], pos[1]),
+                   heading_from_orientation(t.get("orientation_xyzw")))
         labels.add(res, fr)
     return labels.summary()
 

@@ -277,6 +277,7 @@ class PriorFit:
     plane: FloorPlane | None  # the fit, unbounded (None: too little floor-like depth)
     reason: str = ""  # why it was not accepted ("" = accepted)
     near_m: float | None = None  # 5th percentile of the inliers' horizontal distance
+    height_disagrees: bool = False  # rejected only for its height (vs the calibration)
 
 
 def fit_floor_prior(points: np.ndarray, horiz_m: np.ndarray, prior_up: np.ndarray, prior_h: float, tol_fn,
@@ -304,7 +305,9 @@ def fit_floor_prior(points: np.ndarray, horiz_m: np.ndarray, prior_up: np.ndarra
         return None, PriorFit(plane, f"floor {angle:.1f} deg from the IMU (max {max_angle_deg:.1f})", near)
     if height_known and abs(h - prior_h) > max_dh_m:
         log.debug("floor fit rejected: height %.3f m vs calibrated %.3f m", h, prior_h)
-        return None, PriorFit(plane, f"floor in view {h - prior_h:+.2f} m from the calibrated height", near)
+        what = "lower" if h > prior_h else "higher"
+        return None, PriorFit(plane, f"the ground in view is {abs(h - prior_h):.2f} m {what} than the calibrated "
+                                     "height (a step, or a stale calibration)", near, True)
     return plane, PriorFit(plane, "", near)
 
 

@@ -130,3 +130,32 @@ def test_uncalibrated_user_gets_a_height_from_walking_fits(tmp_path):
     assert node.calibrated and node.height_m == pytest.approx(1.55, abs=0.01)
     assert got[-1].status == "ok" and (tmp_path / "erin.json").is_file()
     node.stop()
+
+
+def test_stale_stored_calibration_is_said_not_kept_silently(tmp_path, caplog):
+    # Another user's (or an old) calibration: stored 1.62 m, the camera is at 1.50 m. The floor
+    # clearly seen under the feet wins (no 12 cm "obstacle" everywhere), every frame says that the
+    # floor disagrees with the calibration, and the node warns that the calibration may be stale.
+    import json
+
+    from services.obstacles import calibration as cal
+
+    (tmp_path / "fay.json").write_text(json.dumps({"user": "fay", "camera_height_m": 1.62, "method": "looking_down",
+                                                   "updated_unix_s": 0.0, "samples": 1}))
+    net = FakeNetwork()
+    bus, feeder = FakeBus("wg0", net), FakeBus("wg0", net)
+    got = []
+    feeder.subscribe("obstacles/hazards", lambda k, m: got.append(m))
+    node = ObstaclesNode(bus, ObstaclesConfig(calibration_dir=str(tmp_path), user="fay"))
+    node.start()
+    assert node.calibrated and node.height_m == 1.62
+    T = camera_pose(0, 0, 1.50, 0, 45, 1)
+    depth = render_depth(Scene(), T)
+    with caplog.at_level("WARNING"):
+        for k in range(cal.DISAGREE_FITS + 2):
+            feed(node, feeder, depth, T, k, info=(k == 0))
+    assert all(m.hazards == [] for m in got)
+    assert all("calibrated height" in m.detail and "measured floor" in m.detail for m in got)
+    assert any("may be stale" in r.getMessage() for r in caplog.records)
+    assert node.heartbeat.state == "degraded" and "stale" in node.heartbeat.detail
+    node.stop()

@@ -1,0 +1,129 @@
+"""Floor barely in view, the prior-constrained floor fit, and the online (stale) calibration."""
+
+import numpy as np
+import pytest
+
+from services.obstacles import calibration as cal
+from services.obstacles.attitude import Attitude, angles_from_up, up_from_angles
+from services.obstacles.config import ObstaclesConfig
+from services.obstacles.detector import ObstacleDetector
+from services.obstacles.evaluate import Runner
+from services.obstacles.synth import D455_640, Scene, camera_pose, render_depth, up_in_camera
+
+CFG = ObstaclesConfig()
+
+
+def attitude(T, err_deg=(0.0, 0.0)):
+    p, r = angles_from_up(up_in_camera(T))
+    return Attitude(up_from_angles(p + err_deg[0], r + err_deg[1]), False, 0.0)
+
+
+def run(scene, pitch, roll=0.0, h=1.6, calibrated_h=None, err_deg=(0.0, 0.0), frames=3):
+    T = camera_pose(0, 0, h, 0, pitch, roll)
+    depth = render_depth(scene, T)
+    det = ObstacleDetector(CFG, D455_640, calibrated_h or h, calibrated=True)
+    res = None
+    for k in range(frames):
+        res = det.process(depth, k * 33_000_000, attitude(T, err_deg))
+    return res
+
+
+def test_far_strip_of_floor_before_a_wall_keeps_the_calibrated_height():
+    # Looking almost level at a wall 2.9 m ahead: the floor is a strip 2.2-2.9 m away, and the IMU
+    # is 2.5 deg off. A free plane fit slides along "height - distance x pitch" (11 cm off seen):
+    # the prior keeps the height, the fit corrects the pitch, and the wall is the hazard.
+    wall = (-3.0, 3.0, 2.9, 3.1, 0.0, 2.8)
+    res = run(Scene(boxes=[wall]), pitch=5.0, roll=-4.0, err_deg=(2.5, 0.5))
+    assert res.plane.source == "imu+depth"
+    assert res.plane.height_m == pytest.approx(1.6, abs=0.04)
+    assert angles_from_up(res.plane.up)[0] == pytest.approx(5.0, abs=1.0)
+    ahead = [h for h in res.hazards if h.sector == "ahead"]
+    assert [h.kind for h in ahead] == ["wall"] and ahead[0].distance_m == pytest.approx(2.9, abs=0.1)
+    assert not [h for h in res.hazards if h.kind == "drop_off"]
+
+
+def test_road_seen_from_the_kerb_is_floor_not_in_view_never_clear_nor_a_fake_step():
+    # Standing 0.3 m before a 13 cm kerb, looking at the road: the floor the user stands on is out
+    # of view, the road is 13 cm below the calibrated height. Not "clear", no drop-off at a made-up
+    # distance; a car on the road is still reported.
+    car = (-1.0, 1.0, 4.0, 6.0, -0.13, 1.4)
+    res = run(Scene(boxes=[car], step_y_m=0.3, step_depth_m=0.13), pitch=12.0, roll=1.0)
+    assert res.status == "floor_not_in_view" and not res.floor_visible and res.clear_ahead_m is None
+    assert not [h for h in res.hazards if h.kind == "drop_off"]
+    ahead = [h for h in res.hazards if h.sector == "ahead"]
+    assert ahead and ahead[0].kind in ("obstacle", "wall") and ahead[0].distance_m == pytest.approx(4.0, abs=0.2)
+
+
+def test_kerb_with_the_floor_before_it_is_still_a_drop_off():
+    res = run(Scene(step_y_m=2.0, step_depth_m=0.12), pitch=25.0, roll=3.0, err_deg=(1.5, -1.0))
+    assert res.status == "ok"
+    ahead = [h for h in res.hazards if h.sector == "ahead"]
+    assert ahead and ahead[0].kind == "drop_off" and ahead[0].distance_m == pytest.approx(2.0, abs=0.1)
+
+
+def test_plane_uncertainty_widens_the_tolerance_only_where_the_floor_was_not_seen():
+    from services.obstacles import classify as cl
+    from services.obstacles.floor import prior_plane
+
+    T = camera_pose(0, 0, 1.6, 0, 30, 0)
+    depth = render_depth(Scene(), T)
+    det = ObstacleDetector(CFG, D455_640, 1.6, calibrated=True)
+    fitted = det.process(depth, 0, attitude(T)).plane
+    cells = cl.downsample_depth(depth, CFG.grid_step_px)
+    g_fit = cl.geometry(det.grid, cells, fitted, CFG)
+    g_prior = cl.geometry(det.grid, cells, prior_plane(fitted.up, 1.6, True), CFG)
+    far = (g_fit.horiz_m > 2.5) & (g_fit.horiz_m < 3.0)
+    base = cl.floor_tolerance_m(g_fit.horiz_m[far], CFG.floor_tol_base_m, CFG.floor_tol_per_m, CFG.floor_tol_per_m2)
+    assert np.median(g_fit.tol_m[far] - base) < 0.01  # the depth saw this floor
+    assert np.median(g_prior.tol_m[far] - base) > 0.05  # 2 deg of attitude doubt at 2.7 m
+
+
+class _Res:
+    """The fields of a FrameResult the online calibration reads."""
+
+    def __init__(self, h, near=0.8, cells=1500, hazards=()):
+        self.measured_height_m, self.fit_near_m, self.fit_cells, self.hazards = h, near, cells, list(hazards)
+
+
+def test_online_calibration_adopts_refreshes_and_says_a_stale_height():
+    oc = cal.OnlineCalibration(None, 1.75)
+    events = [oc.update(_Res(1.55 + 0.005 * np.sin(k)), k / 30) for k in range(cal.ADOPT_FITS)]
+    assert events[-1].kind == "adopted" and oc.calibrated and oc.height_m == pytest.approx(1.55, abs=0.01)
+    # Another user (15 cm shorter) with this stored height: said once, then replaced after
+    # REPLACE_SPAN_S of consistently disagreeing clear views of the floor.
+    oc = cal.OnlineCalibration(1.62, 1.75)
+    kinds = [e.kind for k in range(int(cal.REPLACE_SPAN_S * 30) + 2 * cal.DISAGREE_FITS)
+             if (e := oc.update(_Res(1.47), k / 30)) is not None]
+    assert kinds[0] == "disagrees" and kinds.count("disagrees") == 1 and "replaced" in kinds
+    assert oc.height_m == pytest.approx(1.47, abs=0.005)
+    # Agreeing floor only nudges; a lower road seen from far (not the floor under the feet) and
+    # frames with a hazard ahead change nothing.
+    oc = cal.OnlineCalibration(1.60, 1.75)
+    for k in range(600):
+        assert oc.update(_Res(1.47, near=1.8), k / 30) is None
+        assert oc.update(_Res(1.47, hazards=[type("H", (), {"sector": "ahead"})()]), k / 30) is None
+    assert oc.height_m == 1.60
+    oc.update(_Res(1.62), 0.0)
+    assert 1.60 < oc.height_m < 1.601
+
+
+def test_offline_eval_calibrates_like_the_node():
+    # No height given: the evaluator starts uncalibrated and adopts the floor's height from the
+    # depth fits, as the node does (it used to stay "uncalibrated" for a whole walk).
+    from services.obstacles.floor import Intrinsics
+
+    T = camera_pose(0, 0, 1.52, 0, 40, 2)
+    depth = render_depth(Scene(), T)
+    runner = Runner(ObstaclesConfig(user_height_m=1.85))
+    runner.intrinsics(Intrinsics(*[getattr(D455_640, f) for f in ("width", "height", "fx", "fy", "cx", "cy")]))
+    from services.obstacles.synth import accel_at_rest
+
+    a = accel_at_rest(T)
+    statuses = []
+    for k in range(cal.ADOPT_FITS + 5):
+        stamp = 1_000_000_000 + k * 33_333_333
+        runner.att.update([stamp], [a], [[0.0, 0.0, 0.0]])
+        statuses.append(runner.frame(depth, stamp, None).status)
+    assert statuses[0] == "uncalibrated" and statuses[-1] == "ok"
+    assert runner.det.camera_height_m == pytest.approx(1.52, abs=0.01)
+    assert [e["kind"] for e in runner.calibration_events] == ["adopted"]
