@@ -121,11 +121,18 @@ services:
     <<: *service
     network_mode: "service:headset"
     depends_on: [router-headset]
+    # espeak-ng (a process per sentence) reads its data from a tmpfs, not from the image's file
+    # system: on an engine with fuse-overlayfs (this CI machine) that is most of the time to the
+    # first word of a warning (docker/fast-espeak.sh).
+    entrypoint: ["tini", "--", "fast-espeak", "wayguide"]
     command: ["voice"]
+    tmpfs:
+      - /run/voice:uid=1000,gid=1000,mode=0700,size=64m
     environment:
       <<: *bus-env
       # auto: the sound device if there is one, else WAV files; null: say nothing (tests, benches).
       WAYGUIDE_VOICE_OUTPUT: ${WG_VOICE_OUTPUT:-auto}
+      WAYGUIDE_ESPEAK_DIR: /run/voice
     # Sound: docker/compose.hardware.yaml adds /dev/snd (ALSA) and the audio group; for
     # PulseAudio/PipeWire mount the user's socket instead (docs/deployment.md).
     healthcheck:

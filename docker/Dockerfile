@@ -41,3 +41,7 @@ RUN pip install --no-cache-dir --no-index --find-links /tmp/wheels -r /tmp/wheel
 # Then wayguide itself (services, schemas, the crossroad model as package data).
 COPY .build/app/ /tmp/app/
 RUN pip install --no-cache-dir --no-index --no-deps /tmp/app/*.whl
+
+# Voice's entry: espeak-ng's data on a tmpfs (docker/fast-espeak.sh says why). Last: it changes rarely
+# but must not invalidate the layers above.
+COPY docker/fast-espeak.sh /usr/local/bin/fast-espeak

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Build the wayguide image (one image, every service): prints the image tag on stdout.
+# Build the wayguide image (one image, every service): prints its content tag
+# (<repo>:src-<hash of the sources>) on stdout; $WAYGUIDE_IMAGE (wayguide/wayguide:dev) is set too.
 #
 #   docker/build.sh                               # base image from debootstrap (no registry needed)
 #   BASE_IMAGE=python:3.11-slim docker/build.sh   # with a registry
@@ -17,12 +18,20 @@ PY="${PY:-.venv/bin/python}"
 IMAGE="${WAYGUIDE_IMAGE:-wayguide/wayguide:dev}"
 BASE_IMAGE="${BASE_IMAGE:-$(docker/build-base.sh)}"
 
-# Skip everything when the image was built from exactly these sources (tests call this often).
-src_hash="$( { echo "$BASE_IMAGE"; cat docker/Dockerfile pyproject.toml; find wayguide services schemas -type f \
+# The image is addressed by a hash of what goes into it: <repo>:src-<hash>. An unchanged tree is
+# not rebuilt (tests call this often), and what this prints never changes under a caller's feet
+# when another checkout on the same engine rebuilds $IMAGE (the moving tag, also set).
+src_hash="$( { echo "$BASE_IMAGE"; cat docker/Dockerfile docker/fast-espeak.sh .dockerignore pyproject.toml; find wayguide services schemas -type f \
   ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum; } | sha256sum | cut -c1-16)"
-if [ "${WAYGUIDE_REBUILD:-0}" != 1 ] && [ "$(docker image inspect -f '{{ index .Config.Labels "wayguide.source" }}' "$IMAGE" 2>/dev/null)" = "$src_hash" ]; then
-  log "$IMAGE is up to date ($src_hash)"
-  echo "$IMAGE"
+repo="$IMAGE"
+case "${IMAGE##*/}" in *:*) repo="${IMAGE%:*}";; esac   # strip the tag, not a registry's port
+CONTENT_TAG="$repo:src-$src_hash"
+#: Content-tagged images kept per repository (older ones are removed; their layers are mostly shared).
+KEEP_IMAGES=3
+if [ "${WAYGUIDE_REBUILD:-0}" != 1 ] && docker image inspect "$CONTENT_TAG" >/dev/null 2>&1; then
+  docker tag "$CONTENT_TAG" "$IMAGE"
+  log "$CONTENT_TAG is up to date"
+  echo "$CONTENT_TAG"
   exit 0
 fi
 
@@ -50,7 +59,14 @@ if [ -d services/crossroad/models ] && ls services/crossroad/models/*.onnx >/dev
 sys.exit(0 if n else 'build: the wayguide wheel lacks the crossroad model (package-data)')" .build/app/*.whl
 fi
 
-log "docker build $IMAGE from $BASE_IMAGE"
+log "docker build $CONTENT_TAG from $BASE_IMAGE"
 docker build -q -f docker/Dockerfile --build-arg "BASE_IMAGE=$BASE_IMAGE" --label "wayguide.source=$src_hash" \
-  -t "$IMAGE" . >&2
-echo "$IMAGE"
+  -t "$CONTENT_TAG" -t "$IMAGE" . >&2
+# Older content tags of this repository go (an image a container still uses stays: rmi refuses).
+docker images --filter "reference=$repo:src-*" --format '{{.CreatedAt}}\t{{.Repository}}:{{.Tag}}' | sort -r \
+  | tail -n +$((KEEP_IMAGES + 1)) | cut -f2 | while read -r old; do
+    docker rmi "$old" >/dev/null 2>&1 && log "removed the old image $old" || log "kept $old (in use)"
+  done
+# ... and so do our untagged leftovers (a moving tag that moved on), unless a container uses them.
+docker image prune -f --filter "label=wayguide.source" >/dev/null 2>&1 || true
+echo "$CONTENT_TAG"

@@ -36,6 +36,40 @@ DECODE_ERROR_LOG_EVERY = 100
 
 #: Schemas whose messages Zenoh may drop under congestion: a newer frame replaces them anyway.
 DROPPABLE_SCHEMAS = frozenset({"ColorImage", "DepthImage", "MaskImage"})
+#: What the user must hear without delay: hazards, crossing decisions, speech and its events.
+#: They go first in every queue on the way (zenoh keeps one queue per priority on each link) and
+#: are sent at once, not batched (``express``): a 100-byte warning never waits behind a 600 KB frame.
+SAFETY_SCHEMAS = frozenset({"Obstacles", "CrossingState", "SpeechRequest", "SpeechEvent"})
+
+
+@dataclass(frozen=True)
+class Qos:
+    """How zenoh carries one key: congestion control, priority, express (no batching)."""
+
+    drop: bool  # DROP under congestion (else BLOCK)
+    priority: str  # a zenoh.Priority member name
+    express: bool
+
+
+#: Images: dropped under congestion, lowest data priority (a fresher frame is on its way).
+IMAGE_QOS = Qos(drop=True, priority="DATA_LOW", express=False)
+#: Safety messages: never dropped, first in line, not batched.
+SAFETY_QOS = Qos(drop=False, priority="INTERACTIVE_HIGH", express=True)
+#: Everything else (IMU, poses, truth, health, control): never dropped, zenoh's default priority.
+DEFAULT_QOS = Qos(drop=False, priority="DATA", express=False)
+
+
+def qos_for_key(key: str) -> Qos:
+    """The QoS of a full key (unknown keys get the default: blocking, never silently lost)."""
+    try:
+        schema = topic_for_key(key).schema.SCHEMA
+    except SchemaError:
+        return DEFAULT_QOS
+    if schema in DROPPABLE_SCHEMAS:
+        return IMAGE_QOS
+    if schema in SAFETY_SCHEMAS:
+        return SAFETY_QOS
+    return DEFAULT_QOS
 
 Callback = Callable[[str, Message], None]
 RawCallback = Callable[[str, bytes], None]
@@ -243,19 +277,19 @@ class ZenohBus(BaseBus):
     def put_raw(self, key: str, payload: bytes) -> None:
         pub = self._publishers.get(key)
         if pub is None:
-            pub = self.session.declare_publisher(key, congestion_control=self._congestion_for(key))
+            pub = self._declare_publisher(key)
             self._publishers[key] = pub
         pub.put(payload)
 
-    def _congestion_for(self, key: str):
+    def _declare_publisher(self, key: str):
         """Images may be dropped under congestion (the next frame supersedes them); every other
-        message (truth, decisions, speech, control, IMU) blocks rather than vanish silently."""
-        cc = self._zenoh.CongestionControl
-        try:
-            schema = topic_for_key(key).schema
-        except SchemaError:
-            return cc.BLOCK
-        return cc.DROP if schema.SCHEMA in DROPPABLE_SCHEMAS else cc.BLOCK
+        message (truth, decisions, speech, control, IMU) blocks rather than vanish silently; safety
+        messages go first and unbatched (:func:`qos_for_key`)."""
+        z = self._zenoh
+        qos = qos_for_key(key)
+        return self.session.declare_publisher(
+            key, congestion_control=z.CongestionControl.DROP if qos.drop else z.CongestionControl.BLOCK,
+            priority=getattr(z.Priority, qos.priority), express=qos.express)
 
     def subscribe_raw(self, key_expr: str, callback: RawCallback):
         def on_sample(sample) -> None:

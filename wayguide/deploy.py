@@ -174,6 +174,77 @@ def run_observe(argv: list[str] | None) -> int:
     return 0
 
 
+# -- the compose command (host side: tests/compose, bench/e2e.py) ---------------------------------
+
+#: Environment variable naming the compose command line, e.g. "docker compose", "docker-compose",
+#: "/opt/compose-v2/docker-compose": it overrides the automatic choice.
+COMPOSE_ENV = "WAYGUIDE_COMPOSE"
+#: Tried in this order when WAYGUIDE_COMPOSE is unset: the v2 CLI plugin, then the standalone
+#: binary (docker-compose 1.29 from Debian bookworm, or a v2 binary of that name).
+COMPOSE_CANDIDATES = (("docker", "compose"), ("docker-compose",))
+#: `compose version` answers in well under a second; a hung engine must not hang the caller.
+COMPOSE_PROBE_TIMEOUT_S = 30
+
+
+@dataclasses.dataclass(frozen=True)
+class ComposeCommand:
+    argv: tuple[str, ...]
+    version: str  # e.g. "1.29.2", "2.26.1-4"
+
+    @property
+    def major(self) -> int:
+        head = self.version.lstrip("v").split(".")[0]
+        return int(head) if head.isdigit() else 0
+
+    def container_name(self, project: str, service: str, index: int = 1) -> str:
+        """v1 names containers project_service_1, v2 project-service-1."""
+        sep = "_" if self.major == 1 else "-"
+        return sep.join([project, service, str(index)])
+
+
+def _compose_version(argv: tuple[str, ...]) -> str | None:
+    import shutil
+    import subprocess
+
+    if shutil.which(argv[0]) is None:
+        return None
+    try:
+        proc = subprocess.run([*argv, "version", "--short"], capture_output=True, text=True,
+                              timeout=COMPOSE_PROBE_TIMEOUT_S)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        log.info("compose: %s does not answer (%s)", " ".join(argv), exc)
+        return None
+    out = proc.stdout.strip()
+    # `docker compose` without the plugin prints docker's own help (rc 0 on some versions).
+    if proc.returncode != 0 or not out or not out.lstrip("v")[:1].isdigit():
+        return None
+    return out.splitlines()[0].lstrip("v")
+
+
+def compose_command(env: dict[str, str] | None = None) -> ComposeCommand | None:
+    """The compose command to drive compose.yaml with: ``$WAYGUIDE_COMPOSE`` if set (it must work),
+    else the first of ``docker compose`` (v2) and ``docker-compose`` (1.29 or v2) that answers."""
+    import os
+    import shlex
+
+    from wayguide.errors import ConfigError
+
+    env = os.environ if env is None else env
+    chosen = env.get(COMPOSE_ENV, "").strip()
+    if chosen:
+        argv = tuple(shlex.split(chosen))
+        version = _compose_version(argv)
+        if version is None:
+            raise ConfigError(f"{COMPOSE_ENV}={chosen!r}: expected a working compose command "
+                              f"(`{chosen} version --short` failed)")
+        return ComposeCommand(argv, version)
+    for argv in COMPOSE_CANDIDATES:
+        version = _compose_version(argv)
+        if version is not None:
+            return ComposeCommand(argv, version)
+    return None
+
+
 COMMANDS = {"router": run_router, "health": run_health, "observe": run_observe}
 
 
