@@ -215,11 +215,14 @@ class Scorer:
         self.clear_by_status: dict[str, int] = {}
 
     def _rec(self, kind: str) -> dict:
-        return self.per.setdefault(kind, {"expected": 0, "found": 0, "errors": []})
+        return self.per.setdefault(kind, {"expected": 0, "found": 0, "errors": [], "edge_in_view": 0,
+                                          "found_edge_in_view": 0})
 
     def add(self, result: FrameResult, truth: list[dict], seq: int | None = None,
             vehicles: list[dict] | None = None, camera_xy: tuple[float, float] | None = None,
-            heading_deg: float | None = None) -> None:
+            heading_deg: float | None = None, bottom_view_m: float | None = None) -> None:
+        """``bottom_view_m``: where the lowest image row meets the ground (true pose): a drop-off
+        edge nearer than that is below the view (its lower side may be seen, its edge is not)."""
         self.frames += 1
         truth = list(truth) + vehicle_truth(vehicles or [], camera_xy, heading_deg)
         visible = [t for t in truth if t.get("in_view")]
@@ -247,6 +250,9 @@ class Scorer:
             rec["expected"] += 1
             d = t["ahead_m"]
             m = [h for h in ahead if GROUP[h.kind] == grp and abs(h.distance_m - d) <= max(MATCH_ABS_M, MATCH_REL * d)]
+            edge_seen = grp == "drop" and bottom_view_m is not None and d >= bottom_view_m
+            rec["edge_in_view"] += int(edge_seen)
+            rec["found_edge_in_view"] += int(edge_seen and bool(m))
             if m:
                 rec["found"] += 1
                 rec["errors"].append(m[0].distance_m - d)
@@ -260,7 +266,7 @@ class Scorer:
             self.reports_by_kind[h.kind] = self.reports_by_kind.get(h.kind, 0) + 1
             tol = max(0.5, 0.2 * h.distance_m)
             ok = any(GROUP.get(t["kind"], "raised") == GROUP[h.kind] and (
-                abs(h.distance_m - (t.get("range_m") or 1e9)) <= tol
+                abs(h.distance_m - (t["range_m"] if t.get("range_m") is not None else 1e9)) <= tol
                 or (h.sector == "ahead" and t.get("ahead_m") is not None and abs(h.distance_m - t["ahead_m"]) <= tol))
                 for t in visible)
             r = self.rep["ahead" if h.sector == "ahead" else "side"]
@@ -274,6 +280,10 @@ class Scorer:
             out["distance_error_median_m"][kind] = (round(float(np.median(np.abs(rec["errors"]))), 4)
                                                     if rec["errors"] else None)
             out["frames_expected"][kind] = rec["expected"]
+            if rec["edge_in_view"]:
+                out.setdefault("recall_edge_in_view", {})[kind] = round(
+                    100.0 * rec["found_edge_in_view"] / rec["edge_in_view"], 2)
+                out.setdefault("frames_edge_in_view", {})[kind] = rec["edge_in_view"]
         pct = lambda a, b: round(100.0 * a / b, 2) if b else None  # noqa: E731
         out["precision"] = {"ahead": pct(self.rep["ahead"][1], self.rep["ahead"][0]),
                             "side_sectors": pct(self.rep["side"][1], self.rep["side"][0])}
@@ -388,11 +398,11 @@ def _run_mcap(path: Path, runner: Runner, scorer: Scorer) -> None:
         elif suffix == "sim/truth":
             truths[msg.header.seq] = msg
         for seq in [s for s in pending if s in truths]:
-            _score(scorer, pending.pop(seq), truths.pop(seq), seq)
+            _score(scorer, pending.pop(seq), truths.pop(seq), seq, runner.det.intr if runner.det else None)
     if held is not None:
         process(*held)
         for seq in [s for s in pending if s in truths]:
-            _score(scorer, pending.pop(seq), truths.pop(seq), seq)
+            _score(scorer, pending.pop(seq), truths.pop(seq), seq, runner.det.intr if runner.det else None)
     if bad:
         log.warning("%d malformed messages skipped", bad)
 
@@ -409,11 +419,27 @@ def heading_from_orientation(q_xyzw) -> float | None:
     return math.degrees(math.atan2(zy, zx))
 
 
-def _score(scorer: Scorer, res: FrameResult, truth, seq: int) -> None:
+def bottom_view_ground_m(q_xyzw, camera_z_m: float, intr: Intrinsics | None) -> float | None:
+    """Horizontal distance at which the lowest image row (centre column) meets the ground z = 0."""
+    if intr is None or not q_xyzw or len(q_xyzw) != 4 or camera_z_m <= 0:
+        return None
+    x, y, z, w = q_xyzw
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    d = R @ np.array([0.0, (intr.height - 1 - intr.cy) / intr.fy, 1.0])
+    if d[2] >= -1e-6:
+        return None
+    t = camera_z_m / -d[2]
+    return float(t * math.hypot(d[0], d[1]))
+
+
+def _score(scorer: Scorer, res: FrameResult, truth, seq: int, intr: Intrinsics | None = None) -> None:
     pos = list(getattr(truth, "position_m", None) or [])
+    q = getattr(truth, "orientation_xyzw", None)
     scorer.add(res, truth.hazards, seq, getattr(truth, "vehicles", None) or [],
-               (pos[0], pos[1]) if len(pos) >= 2 else None,
-               heading_from_orientation(getattr(truth, "orientation_xyzw", None)))
+               (pos[0], pos[1]) if len(pos) >= 2 else None, heading_from_orientation(q),
+               bottom_view_ground_m(q, pos[2], intr) if len(pos) >= 3 else None)
 
 
 class LabelTruth:
@@ -535,8 +561,9 @@ def _run_sim(spec: str, runner: Runner, scorer: Scorer) -> dict:
         res = runner.frame(fr.depth_mm.astype(np.float32) * np.float32(sim.depth_units_m), fr.stamp_ns, fr.color_bgr)
         t = fr.truth
         pos = t.get("position_m") or [0.0, 0.0]
+        q = t.get("orientation_xyzw")
         scorer.add(res, t.get("hazards", []), fr.seq, t.get("vehicles") or [], (pos[0], pos[1]),
-                   heading_from_orientation(t.get("orientation_xyzw")))
+                   heading_from_orientation(q), bottom_view_ground_m(q, pos[2], runner.det.intr) if len(pos) >= 3 else None)
         labels.add(res, fr)
     return labels.summary()
 

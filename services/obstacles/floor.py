@@ -108,11 +108,15 @@ class FloorPlane:
 
 
 def tangent_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors orthogonal to ``up`` and to each other."""
-    a = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(up, a)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(up, e1)
+    """Two unit vectors orthogonal to ``up`` and to each other (explicit crosses: called per fit step)."""
+    ux, uy, uz = float(up[0]), float(up[1]), float(up[2])
+    if abs(ux) < 0.9:  # e1 = up x (1, 0, 0)
+        e1 = np.array([0.0, uz, -uy])
+    else:  # e1 = up x (0, 1, 0)
+        e1 = np.array([-uz, 0.0, ux])
+    e1 /= math.sqrt(float(e1 @ e1))
+    e2 = np.array([uy * e1[2] - uz * e1[1], uz * e1[0] - ux * e1[2], ux * e1[1] - uy * e1[0]])
+    return e1, e2
 
 
 def prior_plane(up: np.ndarray, height_m: float, height_known: bool) -> FloorPlane:
@@ -241,9 +245,12 @@ def map_plane(points: np.ndarray, scale_m: np.ndarray, up0: np.ndarray, h0: floa
         n_in = float(np.count_nonzero(w > 0.05))
         # Correlated cells: the data together weigh as at most FIT_EFFECTIVE_POINTS points.
         wd = w / (scale * scale) * min(1.0, FIT_EFFECTIVE_POINTS / max(n_in, 1.0))
-        J = np.stack([np.ones(len(points)), points @ e1, points @ e2], axis=1)
-        A = (J * wd[:, None]).T @ J + prior_inf
-        g = -(J * wd[:, None]).T @ r
+        q1, q2 = points @ e1, points @ e2
+        w1, w2 = wd * q1, wd * q2
+        s0, s1, s2 = float(wd.sum()), float(w1.sum()), float(w2.sum())
+        s11, s12, s22 = float(w1 @ q1), float(w1 @ q2), float(w2 @ q2)
+        A = np.array([[s0, s1, s2], [s1, s11, s12], [s2, s12, s22]]) + prior_inf
+        g = -np.array([float(wd @ r), float(w1 @ r), float(w2 @ r)])
         g += prior_inf @ np.array([h0 - h, up0 @ e1, up0 @ e2])
         cov = np.linalg.inv(A)
         if last:
