@@ -36,6 +36,9 @@ class CaptureConfig:
     seed: int = 0
     duration_s: float = 60.0
     sim_sides: list[str] = field(default_factory=lambda: ["left", "right"])
+    #: Simulator parameter overrides, "NAME=VALUE" (JSON value), as ``wayguide sim --param``:
+    #: e.g. "side_width=1920", "side_height=1080", "side_hfov_deg=30" for a tele side lens.
+    sim_params: list[str] = field(default_factory=list)
     #: Stop after this many front frames (0 = no limit).
     max_frames: int = 0
     #: Wait this long after start-up before the first frame (lets subscribers connect).
@@ -46,6 +49,19 @@ class CaptureConfig:
     state_period_s: float = 1.0
     #: Longest wait between reopen attempts of a lost device.
     reconnect_max_backoff_s: float = 5.0
+
+    def sim_param_values(self) -> dict:
+        """``sim_params`` as a dict (values parsed as JSON where they are JSON, else strings)."""
+        import json
+
+        out = {}
+        for item in self.sim_params:
+            k, v = item.split("=", 1)
+            try:
+                out[k.strip()] = json.loads(v)
+            except json.JSONDecodeError:
+                out[k.strip()] = v
+        return out
 
     def validate(self) -> None:
         if self.source not in SOURCES:
@@ -58,6 +74,9 @@ class CaptureConfig:
         for s in self.sim_sides:
             if s not in ("left", "right"):
                 raise ConfigError(f"config [capture].sim_sides: expected 'left'/'right', got {s!r}")
+        for item in self.sim_params:
+            if "=" not in item:
+                raise ConfigError(f"config [capture].sim_params: expected NAME=VALUE, got {item!r}")
         if self.speed < 0:
             raise ConfigError(f"capture --speed: expected >= 0 (0 = as fast as possible), got {self.speed}")
         if self.info_period_s <= 0 or self.state_period_s <= 0:

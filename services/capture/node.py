@@ -540,7 +540,7 @@ def build_source(cfg: CaptureConfig, stop: threading.Event) -> tuple[Source, str
         from services.capture.sources.sim import SimSource
 
         return SimSource(cfg.scenario, cfg.seed, cfg.duration_s, cfg.realtime, cfg.loop, stop,
-                         tuple(cfg.sim_sides), cfg.speed), f"sim:{cfg.scenario}:{cfg.seed}"
+                         tuple(cfg.sim_sides), cfg.speed, cfg.sim_param_values()), f"sim:{cfg.scenario}:{cfg.seed}"
     raise DeviceError(f"capture: no frame source {cfg.source!r}")
 
 
@@ -569,6 +569,8 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--scenario", help="sim scenario")
         p.add_argument("--seed", type=int, help="sim seed")
         p.add_argument("--duration", dest="duration_s", type=float, help="sim duration in seconds")
+        p.add_argument("--sim-param", dest="sim_params", action="append", default=None, metavar="NAME=VALUE",
+                       help="sim parameter override (JSON value), repeatable, e.g. side_width=1920")
         p.add_argument("--max-frames", type=int, help="stop after this many front frames")
         p.add_argument("--start-delay", dest="start_delay_s", type=float,
                        help="wait this long before the first frame (lets subscribers connect)")
@@ -576,7 +578,7 @@ def main(argv: list[str] | None = None) -> int:
         args = p.parse_args(argv)
         setup_logging()
         names = ("source", "file", "realtime", "speed", "loop", "hold", "left", "right", "serial", "imu", "scenario",
-                 "seed", "duration_s", "max_frames", "start_delay_s")
+                 "seed", "duration_s", "max_frames", "start_delay_s", "sim_params")
         cfg = load_section(CaptureConfig, "capture", config_path(args.config), {n: getattr(args, n) for n in names})
         bus_cfg = bus_config_from_args(args)
         stop = StopFlag()

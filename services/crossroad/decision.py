@@ -36,6 +36,9 @@ from services.crossroad.ranging import RangeEstimate
 from services.crossroad.road import RoadState
 
 KMH = 1 / 3.6
+#: A lost vehicle counts as maybe passing unseen unless even its distance minus this many sigma
+#: was beyond the sight needed.
+LOST_FAR_K_SIGMA = 2.0
 #: Longest plausible length per class (m): a lost vehicle is "passing" until all of it is past.
 VEHICLE_LENGTH_M = {"car": 5.5, "truck": 18.0, "bus": 15.0, "motorcycle": 2.5, "bicycle": 2.0}
 
@@ -176,6 +179,11 @@ def decide(inp: DecisionInputs, cfg: DecisionConfig) -> Decision:
     for lv in inp.lost:
         e = lv.estimate
         if not e.approaching or e.distance_m is None:
+            continue
+        if e.distance_m - LOST_FAR_K_SIGMA * (e.distance_sigma_m or 0.0) > need:
+            # Lost beyond the sight needed (a far, flickering detection): were it real and still
+            # coming, it is seen again inside the reliable range (>= need, else UNKNOWN) before it
+            # could reach the crossing within the crossing time; hiding is the occlusion check's.
             continue
         v = max(e.speed_mps or 0.0, 1.0)
         length = VEHICLE_LENGTH_M.get(lv.class_name, max(VEHICLE_LENGTH_M.values()))

@@ -102,7 +102,9 @@ class CrossroadNode:
         self.truths: dict[int, SimTruth] = {}
         self._truth_lock = threading.Lock()
         self.counters = {"front_frames": 0, "side_frames": 0, "side_frames_ignored": 0, "detector_errors": 0,
-                         "bad_frames": 0, "states": 0, "speech": 0, "camera_controls": 0, "truth_missing": 0}
+                         "bad_frames": 0, "states": 0, "speech": 0, "camera_controls": 0, "truth_missing": 0,
+                         "frames_without_info": 0}
+        self._warned_info: set[str] = set()
         self._seq = 0
         self._clock: tuple[float, float] | None = None  # (stamp_s, monotonic)
         self._control_sent: tuple[str, float] | None = None
@@ -139,6 +141,9 @@ class CrossroadNode:
             b.subscribe("sim/truth", lambda k, m: self._on_truth(m))
 
     def _on_info(self, camera: str, m: CameraInfo) -> None:
+        """Each camera's CameraInfo replaces the configured default intrinsics (ranging, reliable
+        range, front-view geometry all use the camera's own). Runs on a zenoh thread: one
+        attribute assignment in the pipeline, read by the worker."""
         self.pipe.set_intrinsics(camera, Intrinsics(m.width, m.height, m.fx_px, m.fy_px, m.cx_px, m.cy_px))
 
     def _on_truth(self, m: SimTruth) -> None:
@@ -204,9 +209,26 @@ class CrossroadNode:
         self.bus.publish("crossroad/tracks", VehicleTracks(header(msg.header.seq, camera, msg.header.stamp_ns),
                                                            camera, tracks, self.cfg.tracker))
 
+    def _intrinsics_fit(self, camera: str, msg: ColorImage) -> bool:
+        """The frame's size matches the intrinsics we hold for its camera (its CameraInfo, or the
+        configured defaults until one arrives). Otherwise the frame is not used: box sizes in
+        another camera's pixels would give wrong distances and speeds, so the camera counts as
+        silent (its data go stale: UNKNOWN) until its CameraInfo arrives."""
+        intr = self.pipe.intr[camera]
+        if (intr.width, intr.height) == (msg.width, msg.height):
+            return True
+        self.counters["frames_without_info"] += 1
+        if camera not in self._warned_info:
+            self._warned_info.add(camera)
+            log.warning("%s frame %dx%d but the %s intrinsics are %dx%d (no CameraInfo yet?): frames unused "
+                        "until its CameraInfo arrives", camera, msg.width, msg.height, camera, intr.width, intr.height)
+        return False
+
     def process_front(self, msg: ColorImage) -> None:
         t_s = msg.header.stamp_ns * 1e-9
         self._see_stamp(t_s)
+        if not self._intrinsics_fit("front", msg):
+            return
         try:
             dets, img, ms = self._detect("front", msg)
             self.pipe.set_detector(True)
@@ -246,6 +268,8 @@ class CrossroadNode:
     def process_side(self, camera: str, msg: ColorImage) -> None:
         t_s = msg.header.stamp_ns * 1e-9
         self._see_stamp(t_s)
+        if not self._intrinsics_fit(camera, msg):
+            return
         try:
             dets, _, ms = self._detect(camera, msg)
         except WayguideError as exc:

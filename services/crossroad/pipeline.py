@@ -6,6 +6,7 @@ the code that runs on the device. Times are seconds on one clock (the frames' ca
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -36,6 +37,13 @@ FRONT_NEAR_EXTRA_M = 1.0
 #: it is taken as near whatever its pinhole distance says.
 EDGE_PX = 2.0
 TRUNCATED_NEAR_WIDTH = 0.3
+
+
+def _speed_rel_sigma(e: RangeEstimate) -> float:
+    """Relative uncertainty of an estimate's approach speed (inf when it has none)."""
+    if e.speed_mps is None or e.speed_mps <= 0:
+        return math.inf
+    return (e.speed_sigma_mps or 0.0) / e.speed_mps
 
 
 @dataclass
@@ -73,6 +81,7 @@ class CrossroadPipeline:
         self.side_watch_since: dict[str, float] = {}
         self.side_estimates: dict[str, list[tuple[TrackState, RangeEstimate]]] = {"left": [], "right": []}
         self.lost: dict[str, list[LostView]] = {"left": [], "right": []}
+        self.side_measured: dict[str, dict[int, RangeEstimate]] = {"left": {}, "right": {}}
         self.front_last: float | None = None
         self.front_near: list[tuple[int, str, float | None]] = []
         self.light: LightReading | None = None
@@ -144,17 +153,32 @@ class CrossroadPipeline:
             self.side_trackers[camera] = Tracker(self.cfg.tracker, self.cfg.track_max_age_s,
                                                  id_start=100001 if camera == "left" else 200001)
             self.lost[camera] = []
+            self.side_measured[camera] = {}
         self.side_last[camera] = t_s
         tr = self.side_trackers[camera]
         tracks = tr.update(t_s, [d for d in detections if d[0] != "traffic light"])
         intr = self.intr[camera]
         est = [(t, estimate(t, intr, self.rcfg, t_s, camera, depth_at)) for t in tracks]
-        # Remember what we knew of approaching vehicles that just left the view.
+        # The last estimate with a measured speed, per track: a vehicle close by fills (cuts) the
+        # side view and loses its speed just before it leaves the view.
+        measured = self.side_measured.setdefault(camera, {})
+        for t, e in est:
+            if e.speed_mps is not None and e.approaching and e.speed_mps > 0:
+                best = measured.get(t.track_id)
+                if best is None or _speed_rel_sigma(e) <= _speed_rel_sigma(best):
+                    measured[t.track_id] = e
+        # Remember what we knew of approaching vehicles that just left the view, from the time
+        # they were last seen (not when the tracker gave up on them).
         prev = {t.track_id: e for t, e in self.side_estimates.get(camera, [])}
         for t in tr.lost_tracks:
             e = prev.get(t.track_id)
             if t.confirmed and e is not None and e.approaching:
-                self.lost[camera].append(LostView(t.track_id, t.class_name, t_s, e))
+                best = measured.get(t.track_id)
+                if best is not None and (e.speed_mps is None or _speed_rel_sigma(best) < _speed_rel_sigma(e)):
+                    # Its best measured speed (distance and times stay those of the last view).
+                    e = dataclasses.replace(e, speed_mps=best.speed_mps, speed_sigma_mps=best.speed_sigma_mps)
+                self.lost[camera].append(LostView(t.track_id, t.class_name, t.last_seen_t_s or t_s, e))
+            measured.pop(t.track_id, None)
         self.lost[camera] = [lv for lv in self.lost[camera] if t_s - lv.lost_at_s < LOST_KEEP_S]
         self.side_estimates[camera] = est
         return est

@@ -48,6 +48,15 @@ MIN_OBS_FOR_SPEED = 4
 MIN_SPAN_FOR_SPEED_S = 0.3
 #: Lower bounds are taken at this many sigma (conservative side, ~98%).
 K_SIGMA = 2.0
+#: A box whose top or bottom is this close to (or beyond) the image edge is cut: its height is
+#: only a lower bound of the vehicle's, so its pinhole distance is only an upper bound (a car
+#: filling a narrow tele side view is ~10 m away and looks much farther). Such boxes are left
+#: out of the distance and scale fits; the distance now comes from the fit of the uncut ones,
+#: and is never more than the cut box's (upper bound) distance.
+CUT_EDGE_PX = 2.0
+#: ... plus this share of the box height: detector boxes jitter by ~3-6 % of their height
+#: (measured, detector_profile.json), so a cut box can end a little inside the image.
+CUT_EDGE_REL = 0.1
 
 Direction = Literal["left_to_right", "right_to_left", "towards", "away", "unknown"]
 
@@ -123,24 +132,38 @@ def distance_from_box(box, class_name: str, intr: Intrinsics, mode: str = "pinho
     return d, rel * d, "pinhole"
 
 
+def box_cut(box, intr: Intrinsics) -> bool:
+    """The box touches the top or bottom image edge (its height is cut, see CUT_EDGE_PX)."""
+    edge = CUT_EDGE_PX + CUT_EDGE_REL * max(0.0, box[3] - box[1])
+    return box[1] <= edge or box[3] >= intr.height - 1 - edge
+
+
 def estimate(track: TrackState, intr: Intrinsics, cfg: RangingConfig, now_s: float, camera: str,
              depth_at: Callable[[tuple], float | None] | None = None) -> RangeEstimate:
     """Range, speed and time to margin of ``track`` at ``now_s`` seen by ``camera``."""
-    obs = [o for o in track.history if o.detected and now_s - o.t_s <= cfg.window_s]
+    recent = [o for o in track.history if o.detected and now_s - o.t_s <= cfg.window_s]
     cls = track.class_name
     box = track.box
     d_now, sd_now, source = distance_from_box(box, cls, intr, cfg.mode)
+    cut_now = False
     if depth_at is not None:
         dz = depth_at(box)
         if dz is not None and cfg.depth_min_m <= dz <= cfg.depth_max_m:
             # D455 RMS error ~2% at 4 m, growing with distance squared.
             d_now, sd_now, source = dz, max(0.02, 0.005 * dz * dz), "depth"
+    if source != "depth" and cfg.mode == "pinhole":
+        cut_now = box_cut(box, intr)
+        # Only uncut boxes measure distance (and scale); a cut one bounds it from above.
+        obs = [o for o in recent if not box_cut(o.box, intr)]
+    else:
+        obs = recent
+    d_cap = d_now if cut_now else math.inf
     direction: Direction = "unknown"
-    if len(obs) >= 2:
-        dt_x = obs[-1].t_s - obs[0].t_s
+    if len(recent) >= 2:
+        dt_x = recent[-1].t_s - recent[0].t_s
         if dt_x > 0:
-            cx0 = (obs[0].box[0] + obs[0].box[2]) / 2
-            cx1 = (obs[-1].box[0] + obs[-1].box[2]) / 2
+            cx0 = (recent[0].box[0] + recent[0].box[2]) / 2
+            cx1 = (recent[-1].box[0] + recent[-1].box[2]) / 2
             width = max(1.0, box[2] - box[0])
             vx_rel = (cx1 - cx0) / dt_x / width
             if vx_rel > cfg.across_rel_per_s:
@@ -157,6 +180,8 @@ def estimate(track: TrackState, intr: Intrinsics, cfg: RangingConfig, now_s: flo
     prior_rel = sd_now / max(d_now, 1e-6) if source != "depth" else 0.0
     if source == "depth":
         a = d_now
+    # a is the fit's distance now (extrapolated from the uncut boxes when the box is cut now).
+    a = min(a, d_cap)
     v = -b
     sv = math.hypot(sb, prior_rel * abs(v))
     sd = math.hypot(sa, prior_rel * a) if source != "depth" else sd_now

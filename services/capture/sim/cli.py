@@ -14,7 +14,7 @@ import json
 import logging
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from schemas import images
 from schemas.keys import key
@@ -23,6 +23,7 @@ from services.capture.recording import RecordingWriter
 from services.capture.sim.render import Intrinsics
 from services.capture.sim.scenarios import SCENARIOS
 from services.capture.sim.simulator import Simulator, SimParams
+from wayguide.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -47,10 +48,28 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def write_recording(scenario: str, seed: int, duration_s: float, out_dir: str | Path, side_cameras: bool = False,
-                    device: str = "wg0", compress: bool = False, **params: Any) -> Path:
+def side_names(side_cameras: bool | str | Sequence[str]) -> tuple[str, ...]:
+    """``True``: both side webcams; ``False``/empty: none; a name or names: those ("right", "left,right")."""
+    if side_cameras is True:
+        return ("left", "right")
+    if not side_cameras:
+        return ()
+    names = side_cameras.split(",") if isinstance(side_cameras, str) else list(side_cameras)
+    out = tuple(n.strip() for n in names if n.strip())
+    bad = [n for n in out if n not in ("left", "right")]
+    if bad:
+        raise ConfigError(f"sim side cameras: expected 'left' and/or 'right', got {bad}")
+    return out
+
+
+def write_recording(scenario: str, seed: int, duration_s: float, out_dir: str | Path,
+                    side_cameras: bool | str | Sequence[str] = False, device: str = "wg0", compress: bool = False,
+                    **params: Any) -> Path:
     """Simulate and write the recording; returns the MCAP path.
 
+    ``side_cameras``: True (both webcams), False, or the names to render ("right"): each side
+    rendered costs about a front frame (more with a bigger side camera, see ``side_width`` /
+    ``side_render_scale``); capture replays side frames only while ``camera/control`` enables them.
     ``compress``: JPEG colour / PNG depth payloads (what capture sends across hosts; ~10x smaller
     files, JPEG artefacts included) instead of raw bgr8 / 16UC1 (~1.5 MB per front frame)."""
     from wayguide.config import effective_path_for, write_effective
@@ -59,9 +78,9 @@ def write_recording(scenario: str, seed: int, duration_s: float, out_dir: str | 
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulator(scenario, seed=seed, duration_s=duration_s, **params)
     path = out / f"{scenario}_{seed}.mcap"
-    sides = ("left", "right") if side_cameras else ()
+    sides = side_names(side_cameras)
     meta = {"device": device, "source": "sim", "scenario": scenario, "seed": seed, "duration_s": duration_s,
-            "params": json.dumps(params, sort_keys=True, default=str)}
+            "params": json.dumps(params, sort_keys=True, default=str), "side_cameras": ",".join(sides)}
     k_color = key(device, "camera/front/color")
     k_depth = key(device, "camera/front/depth")
     k_info = key(device, "camera/front/info")
@@ -93,7 +112,7 @@ def write_recording(scenario: str, seed: int, duration_s: float, out_dir: str | 
     (out / "groundtruth.txt").write_text("# timestamp tx ty tz qx qy qz qw (camera-to-world, optical frame)\n"
                                          + "\n".join(sim.trajectory_tum()) + "\n")
     write_effective(effective_path_for(path), {
-        "sim": {"scenario": scenario, "seed": seed, "duration_s": duration_s, "side_cameras": side_cameras,
+        "sim": {"scenario": scenario, "seed": seed, "duration_s": duration_s, "side_cameras": list(sides),
                 "device": device, "frames": n, "compress": compress},
         "sim_params": dataclasses.asdict(sim.params),
         "scenario_params": sim.scenario_params,
@@ -126,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.add_argument("--seed", type=int, default=0)
         parser.add_argument("--duration", type=float, default=30.0, help="seconds of walk to simulate")
         parser.add_argument("--out", default="results/sim", help="output folder")
-        parser.add_argument("--side-cameras", action="store_true", help="render the left/right webcams too")
+        parser.add_argument("--side-cameras", nargs="?", const="left,right", default="", metavar="left,right",
+                            help="render the side webcams too (alone: both; or 'right' / 'left')")
         parser.add_argument("--device", default="wg0")
         parser.add_argument("--compress", action="store_true",
                             help="JPEG colour / PNG depth payloads (10x smaller files) instead of raw")

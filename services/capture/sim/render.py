@@ -60,6 +60,22 @@ class Intrinsics:
 D455_COLOR = Intrinsics(640, 480, 386.0, 386.0, 321.2, 238.6)
 #: A generic USB webcam at 640x480 with ~60 deg horizontal field of view (fx = 320 / tan 30deg).
 WEBCAM = Intrinsics(640, 480, 554.3, 554.3, 319.5, 239.5)
+WEBCAM_HFOV_DEG = 60.0
+
+
+def webcam_intrinsics(width: int = WEBCAM.width, height: int = WEBCAM.height,
+                      hfov_deg: float = WEBCAM_HFOV_DEG) -> Intrinsics:
+    """A distortion-free side camera of ``width`` x ``height`` pixels and ``hfov_deg`` horizontal
+    field of view, square pixels, principal point at the image centre (pixel centres are integer
+    coordinates). The default is :data:`WEBCAM` itself (the paper's webcams); e.g. 1920x1080 at
+    30 deg is a tele side lens that sees a car ~10x farther."""
+    if (width, height, hfov_deg) == (WEBCAM.width, WEBCAM.height, WEBCAM_HFOV_DEG):
+        return WEBCAM
+    if width <= 0 or height <= 0 or not 1.0 <= hfov_deg <= 170.0:
+        raise ValueError(f"side camera: expected width, height > 0 and 1 <= hfov_deg <= 170, "
+                         f"got {width}x{height} at {hfov_deg} deg")
+    f = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
+    return Intrinsics(int(width), int(height), f, f, (width - 1) / 2, (height - 1) / 2)
 
 #: Optical axes (x right, y down, z forward) expressed in a body FLU frame (x fwd, y left, z up).
 R_FLU_OPT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -457,6 +473,41 @@ D455_MAX_M = 10.0
 
 #: Margin of the noise banks around the image size (random window offsets per frame).
 BANK_PAD_PX = 96
+
+
+class ScaledRenderer:
+    """A camera ray-cast at ``scale`` of its resolution and resized to full size (bilinear
+    colour, nearest depth and labels): ~``scale**2`` of the cost. The image then holds only the
+    detail of the smaller render, so it suits recordings whose side images are not read by a
+    detector (``crossroad --detector sim`` uses the true boxes); geometry (``intr``, boxes,
+    label counts, silhouettes) stays at full resolution."""
+
+    def __init__(self, world: World, intrinsics: Intrinsics, scale: float, seed: int = 0, color_noise: bool = True):
+        if not 0.0 < scale <= 1.0:
+            raise ValueError(f"render scale: expected 0 < scale <= 1, got {scale}")
+        self.intr = intrinsics
+        self.scale = float(scale)
+        w, h = max(1, round(intrinsics.width * scale)), max(1, round(intrinsics.height * scale))
+        sx, sy = w / intrinsics.width, h / intrinsics.height
+        # Pixel centres map as (u + 0.5) * s - 0.5 (what cv2.resize assumes).
+        small = Intrinsics(w, h, intrinsics.fx_px * sx, intrinsics.fy_px * sy,
+                           (intrinsics.cx_px + 0.5) * sx - 0.5, (intrinsics.cy_px + 0.5) * sy - 0.5)
+        self._sx, self._sy = sx, sy
+        self.inner = Renderer(world, small, seed=seed, color_noise=color_noise)
+
+    def render(self, T_world_camera: np.ndarray, color: bool = True):
+        img, depth, lab = self.inner.render(T_world_camera, color)
+        size = (self.intr.width, self.intr.height)
+        if img is not None:
+            img = cv2.resize(img, size, interpolation=cv2.INTER_LINEAR)
+        depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
+        lab = cv2.resize(lab, size, interpolation=cv2.INTER_NEAREST)
+        return img, depth, lab
+
+    def silhouette_px(self, T_world_camera: np.ndarray, prims: list[Primitive], box: list[float]) -> int:
+        """Full-resolution pixel count of the silhouette (counted at the render scale)."""
+        small = [box[0] * self._sx, box[1] * self._sy, box[2] * self._sx, box[3] * self._sy]
+        return int(round(self.inner.silhouette_px(T_world_camera, prims, small) / (self._sx * self._sy)))
 
 
 class DepthNoise:

@@ -18,6 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from services.capture.sim.motion import Leg
+from wayguide.errors import ConfigError
 from services.capture.sim.world import (Box, Cylinder, HazardSpec, Lighting, Plane, Quad, World, add_corridor,
                                         rect_footprint)
 
@@ -672,6 +673,11 @@ def build_street(seed: int, p: dict[str, Any]) -> Scene:
 # ---------------------------------------------------------------------------------------------
 
 
+#: ``direction`` of a one-way road's traffic, as the user facing the road sees it (0: seeded).
+#: Traffic from the right drives west (-x), from the left east (+x).
+DIRECTIONS = {"random": 0, "from_left": 1, "from_right": -1}
+
+
 def build_crossing(seed: int, p: dict[str, Any]) -> Scene:
     """The user walks north to a kerb (``at_kerb``) and stands facing a road running east-west with
     1-4 lanes of traffic (cars, trucks, buses, motorcycles, bicycles at seeded speeds and gaps).
@@ -679,7 +685,7 @@ def build_crossing(seed: int, p: dict[str, Any]) -> Scene:
     time + ``gap_margin_s``), the walker steps down and crosses at ``cross_speed_mps``
     (``crossing_start``), optionally veering off the line, and reaches the far kerb (``far_kerb``).
     Vehicle truth: boxes in the front and both side cameras, time to reach the user's line."""
-    from services.capture.sim.traffic import Road, Traffic, generate_stream
+    from services.capture.sim.traffic import Road, Traffic, generate_stream, scripted_vehicles
 
     rng = _rng(seed, "crossing")
     world = World(seed, lighting=Lighting(direction=(0.4, -0.3, 0.85), ambient=0.5, diffuse=0.6, sky=True,
@@ -687,6 +693,16 @@ def build_crossing(seed: int, p: dict[str, Any]) -> Scene:
     lanes = int(p["lanes"]) if p["lanes"] else int(rng.integers(1, 5))
     road = Road(y_near_m=float(rng.uniform(6.0, 10.0)), lanes=lanes, lane_width_m=float(rng.uniform(2.9, 3.5)),
                 curb_height_m=float(rng.uniform(0.1, 0.17)), one_way_direction=1 if rng.random() < 0.5 else -1)
+    # Explicit choices replace the seeded ones (drawn anyway, so other draws stay as they were).
+    if p["kerb_distance_m"]:
+        road.y_near_m = float(p["kerb_distance_m"])
+    if p["lane_width_m"]:
+        road.lane_width_m = float(p["lane_width_m"])
+    road.one_way = bool(p["one_way"])
+    if p["direction"] not in DIRECTIONS:
+        raise ConfigError(f"sim crossing direction: expected one of {sorted(DIRECTIONS)}, got {p['direction']!r}")
+    if DIRECTIONS[p["direction"]]:
+        road.one_way_direction = DIRECTIONS[p["direction"]]
     curb = road.curb_height_m
     x_span = 200.0
     world.add(Box.from_bounds(-x_span, x_span, -10.0, road.y_near_m, -0.5, 0.0, material="pavement", obj="sidewalk", tag="floor"))
@@ -726,6 +742,13 @@ def build_crossing(seed: int, p: dict[str, Any]) -> Scene:
     until = float(p["traffic_until_s"]) if p["traffic_until_s"] else float(p.get("_duration_s", 120.0)) + 20.0
     vehicles = generate_stream(rng, road, 0.0, -20.0, until, gap, float(p["speed_kmh"]) / 3.6,
                                float(p["rate_per_lane_hz"]))
+    if p["vehicles"] is not None:
+        if not isinstance(p["vehicles"], list):
+            raise ConfigError(f"sim crossing vehicles: expected a list of vehicle maps, got {p['vehicles']!r}")
+        try:
+            vehicles = scripted_vehicles(road, p["vehicles"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"sim crossing vehicles: {exc}") from None
     for v in vehicles:
         v.build(world)
     traffic = Traffic(road, vehicles)
@@ -742,7 +765,9 @@ def build_crossing(seed: int, p: dict[str, Any]) -> Scene:
     steps = [(s_kerb + stop_before + 0.05, -curb, 0.35), (s_kerb + stop_before + road.width_m + 0.1, curb, 0.35)]
     return Scene("crossing", world, course.legs, (0.0, 0.0), 90.0, 1.0, [], traffic=traffic, ground_steps=steps,
                  info={"lanes": lanes, "road_width_m": road.width_m, "y_kerb_m": road.y_near_m, "gap_s": list(gap),
-                       "veer_deg": veer})
+                       "veer_deg": veer, "t_kerb_s": t_kerb, "t_crossing_start_s": t_start,
+                       "one_way": road.one_way or lanes == 1,
+                       "traffic_from": "left" if road.one_way_direction > 0 else "right"})
 
 
 def _building_wall_x(world: World, rng, y: float, x0: float, x1: float, height: float, obj: str, facing: int = -1) -> None:
@@ -776,5 +801,8 @@ SCENARIOS: dict[str, ScenarioSpec] = {
     "crossing": ScenarioSpec("crossing", build_crossing.__doc__ or "", {
         "lanes": 0, "speed_kmh": 40.0, "rate_per_lane_hz": 0.25, "gap_margin_s": 3.0, "cross_speed_mps": 0.9,
         "veer_deg": None, "wait_s": 0.0, "zebra": True, "traffic_until_s": 0.0, "light_gain": 1.0,
+        # 0 / "random" / None: seeded. one_way: every lane drives one direction (from ``direction``);
+        # vehicles: a script replacing the random stream (traffic.scripted_vehicles).
+        "kerb_distance_m": 0.0, "lane_width_m": 0.0, "one_way": False, "direction": "random", "vehicles": None,
     }, build_crossing),
 }

@@ -26,7 +26,8 @@ import numpy as np
 from wayguide.geometry import quat_from_R
 
 from services.capture.sim.motion import GaitParams, ImuModel, Walker
-from services.capture.sim.render import D455_COLOR, WEBCAM, DepthNoise, Intrinsics, Renderer
+from services.capture.sim.render import (D455_COLOR, DepthNoise, Intrinsics, Renderer, ScaledRenderer,
+                                         webcam_intrinsics)
 from services.capture.sim.scenarios import SCENARIOS, Scene
 from services.capture.sim.world import HazardSpec
 from wayguide.errors import ConfigError
@@ -67,6 +68,15 @@ class SimParams:
     #: Side webcams: yaw away from the front (deg), lateral offset from the D455 (m).
     side_yaw_deg: float = 80.0
     side_offset_m: float = 0.08
+    #: Side webcams' resolution and horizontal field of view (default: the paper's 640x480 ~60 deg
+    #: webcam, :data:`render.WEBCAM`); e.g. 1920x1080 at 30 deg for a tele side lens.
+    side_width: int = 640
+    side_height: int = 480
+    side_hfov_deg: float = 60.0
+    #: Ray-cast the side cameras at this fraction of their resolution, resized to full size
+    #: (render.ScaledRenderer: ~scale^2 of the cost, less image detail; boxes stay exact). For
+    #: recordings whose side images no detector reads (``crossroad --detector sim``); 1 = full.
+    side_render_scale: float = 1.0
     # Walker (GaitParams).
     user_height_m: float = 1.75
     speed_mps: float = 1.1
@@ -213,7 +223,13 @@ class Simulator:
         rng = np.random.default_rng([self.seed, 99991])
         self._rng = rng
         # Cameras: true intrinsics and what is reported (imperfect calibration).
-        self.true_intrinsics = {"front": D455_COLOR, "left": WEBCAM, "right": WEBCAM}
+        try:
+            side_k = webcam_intrinsics(int(P.side_width), int(P.side_height), float(P.side_hfov_deg))
+        except ValueError as exc:
+            raise ConfigError(f"sim side camera: {exc}") from None
+        if not 0.0 < float(P.side_render_scale) <= 1.0:
+            raise ConfigError(f"sim side_render_scale: expected 0 < scale <= 1, got {P.side_render_scale}")
+        self.true_intrinsics = {"front": D455_COLOR, "left": side_k, "right": side_k}
         e = P.calib_error_frac
 
         def misstate(k: Intrinsics) -> Intrinsics:
@@ -262,8 +278,13 @@ class Simulator:
     def side_renderer(self, name: str) -> Renderer:
         r = self._side_renderers.get(name)
         if r is None:
-            r = Renderer(self.world, self.true_intrinsics[name], seed=self.seed + (1 if name == "left" else 2),
-                         color_noise=self.params.color_noise)
+            seed = self.seed + (1 if name == "left" else 2)
+            scale = float(self.params.side_render_scale)
+            if scale < 1.0:
+                r = ScaledRenderer(self.world, self.true_intrinsics[name], scale, seed=seed,
+                                   color_noise=self.params.color_noise)
+            else:
+                r = Renderer(self.world, self.true_intrinsics[name], seed=seed, color_noise=self.params.color_noise)
             self._side_renderers[name] = r
         return r
 

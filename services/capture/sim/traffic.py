@@ -44,7 +44,9 @@ class Road:
     lanes: int = 2
     lane_width_m: float = 3.2
     curb_height_m: float = 0.15
-    one_way_direction: int = 1  # for 1-lane roads: +1 east, -1 west
+    one_way_direction: int = 1  # for 1-lane (or one_way) roads: +1 east, -1 west
+    #: Every lane drives ``one_way_direction`` (a one-way street of several lanes).
+    one_way: bool = False
 
     @property
     def width_m(self) -> float:
@@ -59,7 +61,7 @@ class Road:
 
     def lane_direction(self, lane: int) -> int:
         """+1: drives east (left_to_right for a user facing north), -1: west."""
-        if self.lanes == 1:
+        if self.lanes == 1 or self.one_way:
             return self.one_way_direction
         return 1 if lane < self.lanes / 2 else -1
 
@@ -229,6 +231,33 @@ class Traffic:
                 "time_to_user_s": round(float(ahead / v.speed_mps), 4) if ahead > 0 and v.speed_mps > 0 else None,
             })
         return out
+
+
+def scripted_vehicles(road: Road, specs: list[dict[str, Any]], x_user_m: float = 0.0) -> list[Vehicle]:
+    """Vehicles from a script: each spec ``{"class": "car", "lane": 0, "arrive_s": 12.0,
+    "speed_kmh": 20.0}`` (optional ``material``) drives its lane's direction at constant speed and
+    its front bumper reaches the user's crossing line (x = ``x_user_m``) at ``arrive_s``. Nominal
+    class dimensions; deterministic, for replay tests and demos that need known timing."""
+    out: list[Vehicle] = []
+    for i, sp in enumerate(specs):
+        cls = str(sp.get("class", "car"))
+        if cls not in VEHICLE_CLASSES:
+            raise ValueError(f"vehicle {i}: expected a class in {sorted(VEHICLE_CLASSES)}, got {cls!r}")
+        lane = int(sp.get("lane", 0))
+        if not 0 <= lane < road.lanes:
+            raise ValueError(f"vehicle {i}: expected lane 0..{road.lanes - 1}, got {lane}")
+        speed = float(sp.get("speed_kmh", 30.0)) / 3.6
+        if speed <= 0:
+            raise ValueError(f"vehicle {i}: expected speed_kmh > 0, got {sp.get('speed_kmh')}")
+        spec = VEHICLE_CLASSES[cls]
+        direction = road.lane_direction(lane)
+        L = float(spec["length_m"])
+        # Centre x at t = 0 such that the front bumper (centre + direction * L/2) is at the line at arrive_s.
+        x0 = x_user_m - direction * (speed * float(sp["arrive_s"]) + L / 2)
+        out.append(Vehicle(f"veh{lane}_{i}", cls, lane, direction, speed, float(x0), road.lane_center_y(lane),
+                           -road.curb_height_m, L, float(spec["width_m"]), float(spec["height_m"]),
+                           str(sp.get("material", CAR_MATERIALS[i % len(CAR_MATERIALS)]))))
+    return out
 
 
 def generate_stream(rng: np.random.Generator, road: Road, x_user_m: float, t0_s: float, t1_s: float,

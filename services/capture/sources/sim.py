@@ -38,8 +38,10 @@ class SimSource(Source):
 
     def __init__(self, scenario: str, seed: int = 0, duration_s: float = 60.0, realtime: bool = True,
                  loop: bool = False, stop: threading.Event | None = None,
-                 render_sides: tuple[str, ...] = SIDE_CAMERAS, speed: float = 1.0):
+                 render_sides: tuple[str, ...] = SIDE_CAMERAS, speed: float = 1.0, params: dict | None = None):
         self.scenario, self.seed, self.duration_s = scenario, seed, duration_s
+        #: Simulator parameter overrides (SimParams and the scenario's own, e.g. side_width).
+        self.params = dict(params or {})
         # Side images are rendered for these cameras (cost CPU even while disabled: the simulator
         # fixes its cameras at start), and published only while enabled.
         self.render_sides = tuple(render_sides)
@@ -59,7 +61,7 @@ class SimSource(Source):
             from services.capture.sim import Simulator
         except ImportError as exc:
             raise DeviceError(f"sim source: services.capture.sim is not available ({exc})") from None
-        self._sim = Simulator(self.scenario, self.seed, self.duration_s)  # ConfigError names the problem
+        self._sim = Simulator(self.scenario, self.seed, self.duration_s, **self.params)  # ConfigError names the problem
         self.intrinsics = {name: Intrinsics.coerce(i) for name, i in self._sim.intrinsics.items()}
         self.depth_units_m = float(self._sim.depth_units_m)
         sides = tuple(c for c in self.render_sides if c in self.intrinsics)
