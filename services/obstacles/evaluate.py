@@ -226,8 +226,10 @@ class Scorer:
         self.frames += 1
         truth = list(truth) + vehicle_truth(vehicles or [], camera_xy, heading_deg)
         visible = [t for t in truth if t.get("in_view")]
-        # range 0 = the user is inside the hazard's footprint (on the road below a kerb): near.
-        near = [t for t in visible if t.get("range_m") is not None and t["range_m"] <= CLEAR_RANGE_M]
+        # range 0 = the user is inside the hazard's footprint (on the road below a kerb): the way
+        # out is a step up wherever the user looks, so such a frame is never clear floor.
+        near = [t for t in truth if t.get("range_m") is not None and (
+            (t.get("in_view") and t["range_m"] <= CLEAR_RANGE_M) or t["range_m"] == 0.0)]
         reported = list(result.hazards)
         ahead = [h for h in reported if h.sector == "ahead"]
         if not near:

@@ -81,3 +81,41 @@ def test_mcap_recording_is_scored_against_sim_truth(tmp_path):
     assert out["recall"]["box"] == 80.0  # the tracker raises it on its second frame
     assert out["distance_error_median_m"]["box"] < 0.05
     assert "ms_per_frame_median" in out and "false_hazard_frames_pct" in out
+
+
+def test_scorer_counts_a_passing_car_as_real_and_scores_edges_out_of_view_apart():
+    from schemas.messages import Hazard
+    from services.obstacles.detector import FrameResult
+
+    def frame(hazards):
+        return FrameResult(0, "ok", "", True, None, np.zeros((2, 2), np.uint8), [], hazards, 3.0)
+
+    sc = evaluate.Scorer()
+    # A car crossing 1.0-2.8 m in front of a walker at the origin facing +y (heading 90 deg).
+    car = {"id": "car0", "position_m": [0.0, 1.9, 0.0], "length_m": 4.2, "width_m": 1.8,
+           "visible_px": {"front": 150000}}
+    sc.add(frame([Hazard("ahead", "obstacle", 1.02, 0.0, 1.4, 0.9, 3)]), [], 1, [car], (0.0, 0.0), 90.0)
+    # A kerb 1.0 m ahead whose edge is below the view (the lowest row meets the ground at 1.5 m).
+    kerb = {"id": "kerb", "kind": "drop_off", "subtype": "curb", "range_m": 1.0, "ahead_m": 1.0, "in_view": True}
+    sc.add(frame([]), [kerb], 2, bottom_view_m=1.5)
+    kerb2 = dict(kerb, range_m=2.0, ahead_m=2.0)
+    sc.add(frame([Hazard("ahead", "drop_off", 2.03, 0.0, -0.12, 0.9, 3)]), [kerb2], 3, bottom_view_m=1.5)
+    out = sc.summary()
+    assert out["clear_frames"] == 0  # the car is there: not a false alarm on clear floor
+    assert out["recall"]["vehicle"] == 100.0 and out["precision"]["ahead"] == 100.0
+    assert out["recall"]["curb"] == 50.0 and out["recall_edge_in_view"]["curb"] == 100.0
+
+
+def test_bottom_of_view_meets_the_ground_where_the_geometry_says():
+    import math
+
+    from services.obstacles.floor import Intrinsics
+
+    from wayguide.geometry import quat_from_R
+
+    intr = Intrinsics(640, 480, 386.0, 386.0, 320.0, 240.0)
+    T = camera_pose(0, 0, 1.6, 0.0, 10.0, 0.0)  # facing +y (heading 90 deg), 10 deg down
+    q = quat_from_R(T[:3, :3])
+    lowest = 10.0 + math.degrees(math.atan((480 - 1 - 240) / 386.0))
+    assert evaluate.bottom_view_ground_m(q, 1.6, intr) == pytest.approx(1.6 / math.tan(math.radians(lowest)), rel=1e-3)
+    assert evaluate.heading_from_orientation(q) == pytest.approx(90.0, abs=0.1)
