@@ -28,10 +28,15 @@ sys.path.insert(0, str(REPO))
 from services.odometry.config import METHODS, OdometryConfig  # noqa: E402
 from services.odometry.evaluate import metrics, run, table  # noqa: E402
 
-#: (scenario, duration_s): just over 50 m of walking each (51 m at the sim's 1.1 m/s), except
-#: "stops", whose route is short walks between long stands (its point is standing still: 80 s,
-#: ~14 m); longer would not fit the time a bench run may take on a shared 2-core machine.
-WALKS = [("stops", 80.0), ("corridor", 48.0), ("street", 52.0), ("crowd", 48.0), ("turns", 48.0)]
+#: (scenario, duration_s): at least 50 m of walking each (the street's route slows at its kerbs
+#: and crossings: 54 s there gives ~51 m, where 52 s gave 49.8 m), except "stops", whose route
+#: (services/capture/sim/scenarios.py, a fixed 40 m hall) is short walks between 8-15 s stands and
+#: ends after ~29 m: 150 s covers all of it (walk, stands and the final stand). 50 m of "stops"
+#: needs a longer hall in the simulator (not this bench's to change). The order (and so each walk's
+#: seed) is the one of earlier results; the longest comes first, which keeps the worker pool busy.
+WALKS = [("stops", 150.0), ("corridor", 48.0), ("street", 54.0), ("crowd", 48.0), ("turns", 48.0)]
+#: Walks shorter than this are flagged in the table and the JSON (the issue asks for >= 50 m).
+MIN_WALK_M = 50.0
 QUICK_DURATION_S = 15.0
 
 
@@ -45,20 +50,20 @@ def horizontal_final_error(est, gt) -> float:
     return float(np.linalg.norm(e - up * (e @ up)))
 
 
-def one_walk(job: tuple[str, int, float]) -> dict:
+def one_walk(job: tuple[str, int, float, tuple[str, ...]]) -> dict:
     from services.odometry.fusion import Odometer
     from services.odometry.inputs import SimulatedWalk
 
     import cv2
 
     cv2.setNumThreads(1)  # the target is "one core": OpenCV's own threads would blur that
-    scenario, seed, duration = job
+    scenario, seed, duration, methods = job
     t0 = time.time()
     src = SimulatedWalk(scenario, seed, duration)
     cfg = OdometryConfig()
-    odos = {m: Odometer(src.intrinsics, cfg, m) for m in METHODS}
-    poses = {m: [] for m in METHODS}
-    ms = {m: [] for m in METHODS}
+    odos = {m: Odometer(src.intrinsics, cfg, m) for m in methods}
+    poses = {m: [] for m in methods}
+    ms = {m: [] for m in methods}
     last = {}
     crashed: dict[str, str] = {}
     stamps, gts, dist = [], [], 0.0
@@ -66,7 +71,7 @@ def one_walk(job: tuple[str, int, float]) -> dict:
         stamps.append(f.stamp_ns * 1e-9)
         gts.append(f.truth)
         dist = f.truth_distance_m or 0.0
-        for m in METHODS:
+        for m in methods:
             if m in crashed:
                 poses[m].append(poses[m][-1] if poses[m] else np.eye(4))
                 continue
@@ -80,8 +85,9 @@ def one_walk(job: tuple[str, int, float]) -> dict:
             ms[m].append(e.ms)
             last[m] = e
     rows = []
-    for m in METHODS:
-        r = {"walk": f"{scenario}:{seed}", "method": m, "frames": len(stamps), "gt_distance_m": dist}
+    for m in methods:
+        r = {"walk": f"{scenario}:{seed}", "method": m, "frames": len(stamps), "gt_distance_m": dist,
+             "short_walk": dist < MIN_WALK_M}
         if m in crashed:
             r["crashed"] = crashed[m]
         r.update(metrics(stamps, poses[m], stamps, gts))
@@ -127,12 +133,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--quick", action="store_true", help=f"{QUICK_DURATION_S:.0f} s walks (for tuning)")
     p.add_argument("--walks", default=",".join(w for w, _ in WALKS))
+    p.add_argument("--methods", default=",".join(METHODS), help="subset of the methods (fresh-seed checks)")
+    p.add_argument("--no-slambook", action="store_true", help="skip the real slambook2 pairs")
     p.add_argument("--out", default=str(REPO / "results" / "odometry.json"))
     args = p.parse_args(argv)
+    methods = tuple(m for m in METHODS if m in args.methods.split(","))
     seeds = [int(s) for s in args.seeds.split(",")]
     chosen = [w for w in WALKS if w[0] in args.walks.split(",")]
-    jobs = [(name, seeds[i % len(seeds)], QUICK_DURATION_S if args.quick else dur) for i, (name, dur) in enumerate(chosen)]
-    print(f"odometry bench: {len(jobs)} walks {[f'{a}:{b}' for a, b, _ in jobs]}, methods {list(METHODS)}", flush=True)
+    jobs = [(name, seeds[i % len(seeds)], QUICK_DURATION_S if args.quick else dur, methods)
+            for i, (name, dur) in enumerate(chosen)]
+    print(f"odometry bench: {len(jobs)} walks {[f'{a}:{b}' for a, b, _, _ in jobs]}, methods {list(methods)}", flush=True)
     t0 = time.time()
     if args.jobs > 1:
         with mp.get_context("spawn").Pool(args.jobs) as pool:
@@ -140,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         walks = [one_walk(j) for j in jobs]
     rows = [r for w in walks for r in w["rows"]]
-    for m in METHODS:
+    for m in methods:
         print(f"\n== {m} ==")
         print(table([r for r in rows if r["method"] == m], WALK_COLUMNS))
     auto = [r for r in rows if r["method"] == "auto"]
@@ -148,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in auto:
         print(f"  {r['walk']}: {r['methods_chosen']}")
     summary = {}
-    for m in METHODS:
+    for m in methods:
         rs = [r for r in rows if r["method"] == m]
         summary[m] = {
             "distance_error_pct_max": max(r["distance_error_pct"] for r in rs),
@@ -157,19 +167,24 @@ def main(argv: list[str] | None = None) -> int:
             "ms_per_frame_median": float(np.median([r["ms_per_frame_median"] for r in rs])),
             "ms_per_frame_p99_max": max(r["ms_per_frame_p99"] for r in rs),
             "crashed": [r["walk"] for r in rs if "crashed" in r],
+            "short_walks": [f"{r['walk']} ({r['gt_distance_m']:.1f} m)" for r in rs if r["short_walk"]],
         }
     print("\nsummary (max over walks):")
+    short = summary[methods[0]]["short_walks"]
+    if short:
+        print(f"walks shorter than {MIN_WALK_M:.0f} m: {short}")
     print(table([{"method": m, **v} for m, v in summary.items()],
                 [("method", "method", ""), ("distance_error_pct_max", "dist_err_%", ".2f"),
                  ("drift_pct_max", "drift_%", ".2f"), ("drift_2d_pct_max", "drift2d_%", ".2f"),
                  ("ms_per_frame_median", "ms_med", ".1f"), ("ms_per_frame_p99_max", "ms_p99", ".1f")]))
-    sb = slambook()
-    print("\nslambook2-ch5 (real Kinect-style frames, 0.2-0.7 m / up to 25 deg apart), RPE per consecutive pair:")
-    print(table([{"pair": p_["pair"], "auto_m": p_["trans_m"], "auto_deg": p_["rot_deg"],
-                  "flow_m": q["trans_m"], "flow_deg": q["rot_deg"]}
-                 for p_, q in zip(sb["auto"]["pairs"], sb["flow"]["pairs"])],
-                [("pair", "pair", ""), ("auto_m", "auto_m", ".4f"), ("auto_deg", "auto_deg", ".3f"),
-                 ("flow_m", "flow_m", ".4f"), ("flow_deg", "flow_deg", ".3f")]))
+    sb = {} if args.no_slambook else slambook()
+    if sb:
+        print("\nslambook2-ch5 (real Kinect-style frames, 0.2-0.7 m / up to 25 deg apart), RPE per consecutive pair:")
+        print(table([{"pair": p_["pair"], "auto_m": p_["trans_m"], "auto_deg": p_["rot_deg"],
+                      "flow_m": q["trans_m"], "flow_deg": q["rot_deg"]}
+                     for p_, q in zip(sb["auto"]["pairs"], sb["flow"]["pairs"])],
+                    [("pair", "pair", ""), ("auto_m", "auto_m", ".4f"), ("auto_deg", "auto_deg", ".3f"),
+                     ("flow_m", "flow_m", ".4f"), ("flow_deg", "flow_deg", ".3f")]))
     result = {"seeds": seeds, "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
               "walks": rows, "summary": summary, "slambook2": sb, "wall_s": time.time() - t0,
               "note": "ms per frame measured on a shared 2-core machine with other jobs running: indicative"}

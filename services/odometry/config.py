@@ -54,6 +54,7 @@ class OdometryConfig:
     gravity_window_s: float = 2.0  # averaging window of specific force and visual acceleration
     gravity_correct_s: float = 1.0  # time constant of levelling the world (0: off)
     still_window_s: float = 0.5
+    gyro_fusion: bool = True  # online gyro-bias Kalman from the visual rotation + rotation fusion (gyrofusion.py)
     distance_anchor_m: float = 0.25  # walked distance grows in chords of this length (no noise while still)
     mask_every_n: int = 3  # node: publish the dynamic mask every n frames
 

@@ -11,6 +11,11 @@ Per frame, ``auto``:
    and the pose is published with ``valid = false`` and the reason (dark, blank wall too close,
    everything moving...).
 
+With a gyro, ``gyrofusion.GyroBiasFusion`` learns the gyro's bias while walking from the visual
+rotation (a small Kalman filter); a flow step whose rotation disagrees with the bias-corrected
+gyro beyond a 5-sigma innovation gate takes the gyro's rotation instead (the reason says so), and
+the X-shape / fit / hold-still steps turn with the bias-corrected gyro.
+
 The world is kept level (:class:`GravityAligner`): the mean specific force minus the mean
 acceleration of the visual trajectory is gravity, and the attitude is turned toward it a little
 every frame, so drift of the visual rotation cannot tilt the world (and send the walk uphill). While the IMU says the wearer stands still and the visual
@@ -30,7 +35,8 @@ import numpy as np
 from services.odometry import pose as se3
 from services.odometry.config import OdometryConfig
 from services.odometry.fit import FrameFit, pitch_yaw_from_rotation, roll_from_rotation
-from services.odometry.flow import FlowOdometry, to_gray
+from services.odometry.flow import PIXEL_SIGMA_PX, FlowOdometry, to_gray
+from services.odometry.gyrofusion import GyroBiasFusion, visual_rotation_sigma_rad
 from services.odometry.imu import AttitudeFilter, GravityAligner, StandingDetector
 from services.odometry.inputs import Intrinsics
 from services.odometry.xshape import XShapeOdometry
@@ -96,6 +102,9 @@ class Odometer:
         self.attitude = AttitudeFilter()
         self.standing = StandingDetector(self.cfg.still_window_s)
         self.is_standing = False
+        self.gyrofusion = GyroBiasFusion()
+        self.last_flow_inliers = 0
+        self.gyro_checked = Counter()  # visual rotations that passed / failed the gyro check
         self.gravity = GravityAligner(self.cfg.gravity_window_s, self.cfg.gravity_correct_s)
         self.T_w_c: np.ndarray | None = None
         self.meter = DistanceMeter(self.cfg.distance_anchor_m)
@@ -126,6 +135,21 @@ class Odometer:
         dt_s = 1.0 / 30 if self.prev_stamp_ns is None else max((stamp_ns - self.prev_stamp_ns) * 1e-9, 1e-3)
 
         step, method, reason, conf, ok, mask = self._choose(gray, depth_m, stamp_ns, R_gyro, att, first, want_mask)
+        R_gyro_corr = None
+        if R_gyro is not None and cfg.gyro_fusion and not first:
+            # the gyro with the bias learnt from the visual rotation (gyrofusion.py); a flow step's
+            # rotation is checked against it (replaced by it when off), the other methods' is the gyro's
+            self.gyrofusion.predict(dt_s)
+            R_gyro_corr = self.gyrofusion.corrected(R_gyro, self.attitude.bias, dt_s)
+            if step is not None and method == "flow" and ok:
+                sigma = visual_rotation_sigma_rad(self.last_flow_inliers, self.intr.fx, PIXEL_SIGMA_PX)
+                R_use, passed = self.gyrofusion.fuse(R_gyro_corr, step[:3, :3], sigma, dt_s)
+                self.gyro_checked["passed" if passed else "failed"] += 1
+                if not passed:
+                    step = se3.make(R_use, step[:3, 3])
+                    reason += "; rotation off the gyro's: the gyro's used"
+            elif step is not None:
+                step = se3.make(R_gyro_corr, step[:3, 3])
         if step is not None and not first:
             # paper V-D / VI-C: a body-speed gate on the fused step. A step faster than a walker
             # can move (a dynamic body that fooled the method, a bad match after dropped frames)
@@ -139,7 +163,8 @@ class Odometer:
             step = step.copy()
             step[:3, 3] = 0.0
         if step is None:
-            step = se3.make(R_gyro if R_gyro is not None else np.eye(3), np.zeros(3))
+            R_hold = R_gyro_corr if R_gyro_corr is not None else R_gyro
+            step = se3.make(R_hold if R_hold is not None else np.eye(3), np.zeros(3))
         T = self.T_w_c @ step
         accel = [s[1] for s in imu if s[1] is not None]
         if accel and cfg.gravity_correct_s > 0:
@@ -177,7 +202,8 @@ class Odometer:
             return np.eye(4), m if m != "auto" else "start", "first frame", 1.0, True, None
         if m in ("flow", "paper-flow"):
             r = self.flow.step(gray, depth_m, stamp_ns, R_gyro, rate)
-            return (r.T_prev_cur if r.ok else None), m, r.reason, r.confidence, r.ok, None
+            self.last_flow_inliers = r.inliers
+            return (r.T_prev_cur if r.ok else None), "flow" if m == "flow" else m, r.reason, r.confidence, r.ok, None
         if m == "fit":
             r = self.fit.step(gray, depth_m, roll, prior, want_mask=want_mask)
             step = r.T_prev_cur if r.ok else None
@@ -192,6 +218,7 @@ class Odometer:
         mean = float(gray.mean())
         depth_share = float(np.mean((depth_m >= cfg.min_depth_m) & (depth_m <= cfg.max_depth_m)))
         fl = self.flow.step(gray, depth_m, stamp_ns, R_gyro, rate)
+        self.last_flow_inliers = fl.inliers
         xs = self.xshape.step(depth_m, stamp_ns, R_gyro)
         if mean < DARK_MEAN_GRAY and not xs.ok:
             self.fit.remember(gray, depth_m)
