@@ -15,7 +15,12 @@ Metrics per type: recall (within 3 m, and over all 0.5-4 m), precision, kind acc
 error (median, p95, and mean |error| for true distances 1.5-2.5 m, "at 2 m"); clear floor: share
 of frames with any reported hazard; time per frame of the detector (median, p99; one thread).
 
+Each scene is scored on its last (tracked) frame; the table also gives the frames rendered per
+type (scenes x TRACK_FRAMES) and the distance / pitch / roll ranges scored, and a target table
+(the issue's targets against the measured values).
+
     .venv/bin/python bench/obstacles.py [--per-type 200] [--seed 1000] [--json results/obstacles.json]
+    .venv/bin/python bench/obstacles.py --types wall,curb,clear --per-type 60 --seed 7   # quick, while iterating
 """
 
 from __future__ import annotations

@@ -11,7 +11,10 @@ Inputs:
 Truth (SimTruth.hazards): ``ahead_m`` is the forward distance to a hazard inside the simulator's
 walking corridor, ``in_view`` whether it is seen. A frame's expected hazard is the nearest in-view
 one with ``ahead_m`` in [MIN_SCORED_M, MAX_SCORED_M]; it is found when an "ahead" hazard of the
-same group (raised / drop) is reported within max(MATCH_ABS_M, MATCH_REL * d) of it.
+same group (raised / drop) is reported within max(MATCH_ABS_M, MATCH_REL * d) of it. Vehicles
+(SimTruth.vehicles, seen with >= VEHICLE_MIN_PX front pixels) are raised hazards too; a frame with
+the user inside a drop-off's footprint (range 0: on the road) is never clear floor. The height is
+calibrated as the node does it (calibration.OnlineCalibration), unless ``--camera-height`` is given.
 """
 
 from __future__ import annotations
@@ -468,6 +471,7 @@ class LabelTruth:
         self.clear_ahead = 0
         self.false_ahead = 0
         self.rep = {"ahead": [0, 0], "side": [0, 0]}
+        self.false_examples: list[dict] = []
 
     def truth(self, fr) -> dict[str, dict[str, float]]:
         from services.obstacles.hazards import _sector_of
@@ -534,10 +538,15 @@ class LabelTruth:
             r = self.rep["ahead" if h.sector == "ahead" else "side"]
             r[0] += 1
             r[1] += int(ok)
+            if not ok and h.sector == "ahead" and len(self.false_examples) < 20:
+                self.false_examples.append({"seq": fr.seq, "status": result.status,
+                                            "report": (h.sector, h.kind, h.distance_m, h.height_m),
+                                            "truth": {g: {k: round(v, 2) for k, v in d.items()} for g, d in tr.items()}})
 
     def summary(self) -> dict:
         pct = lambda a, b: round(100.0 * a / b, 2) if b else None  # noqa: E731
         return {"label_truth": {
+            "false_ahead_examples": self.false_examples,
             "precision_ahead_pct": pct(self.rep["ahead"][1], self.rep["ahead"][0]),
             "precision_side_pct": pct(self.rep["side"][1], self.rep["side"][0]),
             "reports_ahead": self.rep["ahead"][0], "reports_side": self.rep["side"][0],
