@@ -45,6 +45,8 @@ class CrossroadConfig:
     reaction_margin_s: float = 2.0
     safety_margin_m: float = 2.0
     speed_limit_kmh: float = 50.0
+    #: The road is one-way (from the user or a map); otherwise the service never says CROSS.
+    road_one_way: bool = False
     speeding_factor: float = 1.2
     stale_s: float = 0.3
     min_watch_s: float = 2.0

@@ -14,7 +14,8 @@ checks (the first that applies wins):
    lost from view close by (until all of its longest plausible length has passed); a vehicle
    the front camera sees on the crossing itself -> WAIT, naming it (a WAIT is also right when
    we could not judge the rest of the road);
-   then, the camera can not see far enough -> UNKNOWN: the sight needed is ``speed_limit *
+   then, the road is not known to be one-way (``road_one_way``: traffic could come unwatched
+   from the other side) -> UNKNOWN; the camera can not see far enough -> UNKNOWN: the sight needed is ``speed_limit *
    speeding_factor * (crossing time + reaction margin) + safety margin``; the sight available
    is the detector's reliable range for a car (measured size profile and the camera's pixel
    size), cut short by a nearer vehicle that hides other lanes behind it;
@@ -62,6 +63,10 @@ class DecisionConfig:
     #: More new tracks than this per second on the side camera = unstable tracking.
     max_births_per_s: float = 3.0
     trust_green_light: bool = False
+    #: The road is known to be one-way (the user or a map says so). One side camera watches one
+    #: direction and the front camera sees only the crossing itself, so vehicles seen going one
+    #: way do not make a road one-way: without this, CROSS is never given (UNKNOWN instead).
+    road_one_way: bool = False
     #: A lost approaching vehicle is assumed to be passing in front until this long after loss
     #: plus the time its length needs (it may be hidden or out of the side camera's view).
     lost_hold_s: float = 2.0
@@ -198,6 +203,8 @@ def decide(inp: DecisionInputs, cfg: DecisionConfig) -> Decision:
         t, tv = worst
         return out("WAIT", f"{tv.class_name} from the {side}, reaches the crossing in {t:.0f} s",
                    blocking_track_id=tv.track_id, clear_for_s=t)
+    if not cfg.road_one_way:
+        return out("UNKNOWN", "the road is not known to be one-way; one side camera can not watch both directions")
     if sight < need and not (cfg.trust_green_light and light_green):
         if inp.occluded_from_m is not None and inp.occluded_from_m < inp.reliable_range_m:
             return out("UNKNOWN", f"view blocked by a vehicle at {inp.occluded_from_m:.0f} m; "

@@ -68,6 +68,7 @@ def _config_for(sc, setup: dict, base: CrossroadConfig | None = None) -> Crossro
     cfg.lanes = sc.lanes
     cfg.kerb_offset_m = sc.kerb_offset_m
     cfg.speed_limit_kmh = sc.speed_limit_kmh
+    cfg.road_one_way = not sc.two_way  # what the user / a map says, like the width and the limit
     cfg.speak = False
     for k in ("side_width", "side_height", "side_hfov_deg", "tiling", "tile_band_top", "tile_band_bottom",
               "stale_s"):

@@ -372,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--road-width-m", type=float)
     ap.add_argument("--lanes", type=int)
     ap.add_argument("--speed-limit-kmh", type=float)
+    ap.add_argument("--one-way", dest="road_one_way", action=argparse.BooleanOptionalAction, default=None,
+                    help="the road is one-way (without it CROSS is never said: one side camera sees one way)")
     ap.add_argument("--walking-speed-mps", type=float)
     ap.add_argument("--threads", type=int)
     ap.add_argument("--log-level", default=None)
@@ -383,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
     keys = ("detector", "model_path", "tracker", "ranging", "tiling", "road_width_m", "lanes", "speed_limit_kmh",
-            "walking_speed_mps", "threads")
+            "road_one_way", "walking_speed_mps", "threads")
     cfg = load_section(CrossroadConfig, "crossroad", config_path(args.config), {k: getattr(args, k) for k in keys})
     stop = StopFlag()
     stop.install()

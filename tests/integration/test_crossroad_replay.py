@@ -156,7 +156,7 @@ class FakeCapture:
 
 def crossroad_args(tiling: bool) -> list[str]:
     args = ["--detector", "sim", "--road-width-m", str(ROAD["width"]), "--lanes", str(ROAD["lanes"]),
-            "--speed-limit-kmh", str(ROAD["limit_kmh"])]
+            "--speed-limit-kmh", str(ROAD["limit_kmh"]), "--one-way"]
     return args + (["--tiling"] if tiling else [])
 
 

@@ -165,7 +165,7 @@ def test_replayed_crossing_wait_cross_follow_veer_arrive(spawn_service, bus_clie
     left_frames = Collector(bus, "camera/left/color")
     player = TruthPlayer(bus)
     args = ["--detector", "sim", "--tiling", "--road-width-m", str(ROAD_WIDTH_M), "--lanes", "2",
-            "--speed-limit-kmh", str(SPEED_KMH), "--walking-speed-mps", str(WALKING_MPS)]
+            "--speed-limit-kmh", str(SPEED_KMH), "--walking-speed-mps", str(WALKING_MPS), "--one-way"]
     cr = spawn_service("crossroad", args, zenoh_port, env=BAND_ENV)
     cr.wait_alive(bus, "crossroad")
     cap = spawn_service("capture", ["--source", "replay", "--file", str(recording), "--start-delay", "0.5"],

@@ -65,7 +65,7 @@ def inputs(**kw):
     return DecisionInputs(**base)
 
 
-CFG = DecisionConfig(road_width_m=7.0, speed_limit_kmh=20.0)
+CFG = DecisionConfig(road_width_m=7.0, speed_limit_kmh=20.0, road_one_way=True)
 
 
 def test_a_detection_lost_far_beyond_the_sight_needed_does_not_hold_the_road():
@@ -127,3 +127,19 @@ def test_node_uses_each_cameras_camerainfo_and_skips_frames_without_matching_int
     bus.publish("camera/front/info", finfo)
     assert node.pipe.intr["front"].fy_px == 391.0
     assert np.isfinite(node.pipe.reliable_range("right"))
+
+
+def test_cross_only_on_a_road_known_to_be_one_way():
+    from services.crossroad.decision import TrackView
+
+    unknown_dir = DecisionConfig(road_width_m=7.0, speed_limit_kmh=20.0)
+    assert not unknown_dir.road_one_way  # the default: cars seen one way do not make a road one-way
+    d = decide(inputs(), unknown_dir)
+    assert d.decision == "UNKNOWN" and "one-way" in d.reason
+    assert decide(inputs(), CFG).decision == "CROSS"
+    # A car coming on the watched side is a WAIT either way.
+    near = TrackView(3, "car", True, est(20.0, 5.0, 3.0))
+    assert decide(inputs(tracks=[near]), unknown_dir).decision == "WAIT"
+    # Vehicles seen both ways contradict "one-way": cannot judge.
+    both = RoadState(True, "right", True, 2, 2, "road")
+    assert decide(inputs(road=both), CFG).decision == "UNKNOWN"

@@ -151,7 +151,7 @@ def inputs(**kw):
     return DecisionInputs(**base)
 
 
-CFG = DecisionConfig(road_width_m=7.0, speed_limit_kmh=30.0)
+CFG = DecisionConfig(road_width_m=7.0, speed_limit_kmh=30.0, road_one_way=True)
 
 
 def test_cross_only_when_every_vehicle_is_later_than_crossing_time_plus_reaction():
@@ -282,7 +282,7 @@ def test_a_near_truck_hides_the_far_lane_and_limits_the_sight():
     from services.crossroad.decision import occlusion_start_m
     from services.crossroad.scenarios import Camera, Vehicle, vehicle_box
 
-    cfg = DecisionConfig(road_width_m=7.0, lanes=2, speed_limit_kmh=30.0)
+    cfg = DecisionConfig(road_width_m=7.0, lanes=2, speed_limit_kmh=30.0, road_one_way=True)
     intr = Intrinsics.from_fov(1920, 1080, 30.0)
     cam = Camera("left", intr, -90.0)
     truck = Vehicle(1, "truck", 0, 0.5 + 1.75, -15.0, 0.0, 9.0, 2.5, 3.4)  # stopped in the near lane, 15 m
@@ -293,6 +293,6 @@ def test_a_near_truck_hides_the_far_lane_and_limits_the_sight():
     d = decide(inputs(tracks=[tv], occluded_from_m=occ, occluder_id=tid, reliable_range_m=90.0), cfg)
     assert d.decision == "UNKNOWN" and "blocked" in d.reason
     # One lane only: a vehicle hides only its own lane, whose followers can not overtake it.
-    one = DecisionConfig(road_width_m=3.5, lanes=1, speed_limit_kmh=30.0)
+    one = DecisionConfig(road_width_m=3.5, lanes=1, speed_limit_kmh=30.0, road_one_way=True)
     occ1, _ = occlusion_start_m([tv], "left", intr, one, one.sight_needed_m())
     assert occ1 is None

@@ -684,7 +684,13 @@ def build_crossing(seed: int, p: dict[str, Any]) -> Scene:
     After a planned safe gap opens (no vehicle within 2 m of the crossing line for the crossing
     time + ``gap_margin_s``), the walker steps down and crosses at ``cross_speed_mps``
     (``crossing_start``), optionally veering off the line, and reaches the far kerb (``far_kerb``).
-    Vehicle truth: boxes in the front and both side cameras, time to reach the user's line."""
+    Vehicle truth: boxes in the front and both side cameras, time to reach the user's line.
+
+    Set-up parameters (0 / "random" / None: seeded): ``kerb_distance_m`` (walk to the kerb),
+    ``lane_width_m``, ``one_way`` (every lane one direction) with ``direction`` ("from_left" /
+    "from_right" as the user facing the road sees it), ``vehicles`` (a script replacing the random
+    stream, see ``traffic.scripted_vehicles``). The walker steps off at ``wait_s`` after reaching
+    the kerb whatever the traffic (a recording can not react), so scripts set the gap around it."""
     from services.capture.sim.traffic import Road, Traffic, generate_stream, scripted_vehicles
 
     rng = _rng(seed, "crossing")
@@ -764,7 +770,9 @@ def build_crossing(seed: int, p: dict[str, Any]) -> Scene:
     course.event("far_kerb").stop(1e4)
     steps = [(s_kerb + stop_before + 0.05, -curb, 0.35), (s_kerb + stop_before + road.width_m + 0.1, curb, 0.35)]
     return Scene("crossing", world, course.legs, (0.0, 0.0), 90.0, 1.0, [], traffic=traffic, ground_steps=steps,
-                 info={"lanes": lanes, "road_width_m": road.width_m, "y_kerb_m": road.y_near_m, "gap_s": list(gap),
+                 info={"lanes": lanes, "road_width_m": road.width_m, "y_kerb_m": road.y_near_m,
+                       # the planned gap of the random stream (scripted vehicles make their own)
+                       "gap_s": list(gap) if p["vehicles"] is None else None,
                        "veer_deg": veer, "t_kerb_s": t_kerb, "t_crossing_start_s": t_start,
                        "one_way": road.one_way or lanes == 1,
                        "traffic_from": "left" if road.one_way_direction > 0 else "right"})
