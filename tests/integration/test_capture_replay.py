@@ -21,6 +21,13 @@ def front_items(items):
     return [(k, p) for k, p in items if f"/{FRONT}" in k]
 
 
+def per_topic(items):
+    out: dict[str, list[bytes]] = {}
+    for k, p in items:
+        out.setdefault(k, []).append(p)
+    return out
+
+
 def test_record_and_replay_byte_for_byte(spawn_service, bus_client, zenoh_port, tmp_path):
     db3 = write_synthetic_db3(tmp_path / "walk.db3", SyntheticSpec(frames=N_FRAMES))
     out = tmp_path / "rec.mcap"
@@ -37,14 +44,17 @@ def test_record_and_replay_byte_for_byte(spawn_service, bus_client, zenoh_port, 
     kinds = {k.rsplit("/", 1)[-1] for k, _ in recorded}
     assert {"color", "depth", "info", "imu"} <= kinds, kinds
     assert sum(k.endswith("depth") for k, _ in recorded) == N_FRAMES
-    assert recorded == front_items(live.items), "the recording holds what went over the bus, byte for byte"
+    assert per_topic(recorded) == per_topic(front_items(live.items)), "the recording holds what went over the bus"
 
     again = Collector(bus, "camera/front/**")
     live.handle.undeclare()
     rep = spawn_service("capture", ["--source", "replay", "--file", str(out), "--start-delay", "1.5"], zenoh_port)
     assert rep.wait_exit(30) == 0, rep.output()
     assert again.wait(len(recorded), timeout=5), (again.count(), len(recorded))
-    assert again.items == recorded, "replay must give every payload back byte for byte, in order"
+    # Byte for byte and in order per topic. Across topics Zenoh may reorder: images go with other
+    # priority / express settings than info and IMU (wayguide.bus QoS), so the interleaving of
+    # e.g. depth and color can differ from the recording's.
+    assert per_topic(again.items) == per_topic(recorded), "replay must give every payload back byte for byte"
 
 
 def test_truncated_recording_is_reported_and_replayed_as_far_as_it_goes(spawn_service, bus_client, zenoh_port,

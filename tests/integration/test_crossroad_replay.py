@@ -7,11 +7,12 @@ of a walker who waits at the kerb, starts one second after the first CROSS and v
 line half way. The crossroad service runs as a subprocess with ``--detector sim`` (true boxes go
 through the measured detector model, never straight to the tracker).
 
-Why not capture replaying a ``wayguide sim`` crossing: rendering that scene costs ~0.4 s per
-frame here (a 25 s crossing ~2 min, too slow for the suite), and the simulator's side webcams are
-640x480 at 60 deg, with which YOLOX-Nano reliably sees a car only to ~8 m: the right answer on
-any road is then UNKNOWN, never CROSS (tested below too). This test uses a 1920x1080 side
-camera with a 30 deg lens and band tiling (reliable to ~90 m), on a 2-lane one-way 20 km/h road.
+The rendered replay (capture replaying a ``wayguide sim`` crossing, the walker's timing fixed
+in the recording) is ``test_crossroad_sim_replay.py``. This one keeps what a recording can not
+do: the walker reacts to CROSS (closed loop), and the paper's 640x480 60 deg webcams, with which
+YOLOX-Nano reliably sees a car only to ~8 m, so the right answer on any road is UNKNOWN, never
+CROSS (tested below). The crossing here uses a 1920x1080 side camera with a 30 deg lens and band
+tiling (reliable to ~90 m) on a 2-lane one-way (``--one-way``) 20 km/h road.
 """
 
 from __future__ import annotations
