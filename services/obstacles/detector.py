@@ -45,6 +45,10 @@ FIT_MAX_DISTANCE_M = 3.5
 FIT_MAX_POINTS = 2500
 
 
+#: A drop-off ahead whose edge went below the view (the ground in view lower than the floor) is
+#: still reported this long after it was last seen: walking at 1.1 m/s from where the edge leaves
+#: the view (1.4-1.7 m) to the edge takes 1.3-1.5 s.
+DROP_HOLD_S = 2.0
 #: Without a floor: what is within this angle of the optical axis and this range is reported.
 BLIND_ROWS_DEG = 15.0
 BLIND_RANGE_M = 3.0
@@ -224,7 +228,7 @@ class ObstacleDetector:
         depth_share = float((cells > 0).mean())
         if depth_share < MIN_DEPTH_SHARE:
             labels = np.full(cells.shape, cl.UNKNOWN, np.uint8)
-            hazards = self.tracker.update([])
+            hazards = self.tracker.update([], stamp_ns)
             return FrameResult(stamp_ns, "no_depth", "; ".join([f"only {depth_share:.0%} of the view has depth"] + flags),
                                False, None, labels, [], hazards, None, {"total": (time.perf_counter() - t0) * 1e3})
         plane = self._floor(cells, attitude)
@@ -232,7 +236,7 @@ class ObstacleDetector:
         if plane is None:
             labels = np.where(cells > 0, cl.OTHER, cl.UNKNOWN).astype(np.uint8)
             cands = self._blind_candidates(cells)
-            hazards = self.tracker.update(cands)
+            hazards = self.tracker.update(cands, stamp_ns)
             status = imu_state if imu_state != "ok" else "floor_not_in_view"
             return FrameResult(stamp_ns, status, "; ".join(["no floor found in the depth"] + flags), False, None,
                                labels, cands, hazards, None, {"total": (time.perf_counter() - t0) * 1e3})
@@ -261,7 +265,16 @@ class ObstacleDetector:
             # floor 7 cm low at 2 m). Raised things still are (their tolerance is widened by the
             # prior's uncertainty, classify.geometry).
             cands = [c for c in cands if c.kind != "drop_off"]
-        hazards = self.tracker.update(cands)
+            lf = self.last_fit
+            if lf is not None and lf.height_disagrees and lf.plane.height_m > self.camera_height_m:
+                # The ground in view is lower than the floor: a drop-off seen ahead a moment ago
+                # has gone below the view as the user walked up to it (looking 10-16 deg down the
+                # lowest image row meets the ground 1.4-1.7 m ahead). Keep warning for a while.
+                held = self.tracker.held("ahead", "drop", stamp_ns, DROP_HOLD_S, lf.near_m)
+                if held is not None:
+                    cands.append(held)
+                    flags.append("step down ahead, its edge below the view")
+        hazards = self.tracker.update(cands, stamp_ns)
         if floor_visible:
             clear = round(min([clear] + [h.distance_m for h in hazards if h.sector == "ahead"]), 3)
         if imu_state != "ok":

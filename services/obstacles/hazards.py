@@ -52,6 +52,8 @@ class Candidate:
     height_m: float
     cells: int
     confidence: float
+    #: True for a hazard carried over from earlier frames (:meth:`HazardTracker.held`), not seen now.
+    held: bool = False
 
     @property
     def group(self) -> str:
@@ -211,6 +213,8 @@ class _Track:
     misses: int = 0
     active: bool = False
     distances: deque = field(default_factory=lambda: deque(maxlen=3))
+    last_seen_ns: int | None = None  # stamp of the last frame that really saw it (not a hold)
+    hold: Candidate | None = None  # this frame's carried-over sighting, if any
 
 
 class HazardTracker:
@@ -223,7 +227,26 @@ class HazardTracker:
     def reset(self) -> None:
         self.tracks.clear()
 
-    def update(self, candidates: list[Candidate]) -> list[Hazard]:
+    def held(self, sector: str, group: str, stamp_ns: int, max_age_s: float, max_distance_m: float | None,
+             confidence_factor: float = 0.5) -> Candidate | None:
+        """The last sighting of an active track, to carry over while it cannot be seen.
+
+        For a drop-off whose edge went below the view as the user walked up to it: the track is
+        kept (as a candidate with ``held`` set) for at most ``max_age_s`` after the last frame
+        that saw it, at no more than ``max_distance_m`` (the nearest lower ground in view: the
+        edge is nearer than that).
+        """
+        tr = self.tracks.get((sector, group))
+        if tr is None or not tr.active or tr.last is None or tr.last_seen_ns is None:
+            return None
+        if (stamp_ns - tr.last_seen_ns) * 1e-9 > max_age_s:
+            return None
+        c = tr.last
+        d = c.distance_m if max_distance_m is None else min(c.distance_m, max_distance_m)
+        return Candidate(c.sector, c.kind, d, c.bearing_deg, c.height_m, c.cells,
+                         round(c.confidence * confidence_factor, 3), held=True)
+
+    def update(self, candidates: list[Candidate], stamp_ns: int | None = None) -> list[Hazard]:
         now = {(c.sector, c.group): c for c in candidates}
         for key in set(now) | set(self.tracks):
             tr = self.tracks.get(key)
@@ -231,8 +254,13 @@ class HazardTracker:
                 tr = self.tracks[key] = _Track(key[0], key[1], deque(maxlen=self.window))
             cand = now.get(key)
             tr.seen.append(cand is not None)
+            tr.hold = None
             if cand is not None:
-                tr.last = cand
+                if cand.held:
+                    tr.hold = cand
+                else:
+                    tr.last = cand
+                    tr.last_seen_ns = stamp_ns
                 tr.frames_seen += 1
                 tr.misses = 0
                 tr.distances.append(cand.distance_m)
@@ -249,7 +277,7 @@ class HazardTracker:
         for tr in self.tracks.values():
             if not tr.active or tr.last is None:
                 continue
-            c = tr.last
+            c = tr.hold if tr.hold is not None else tr.last
             # Still reported while briefly missed; the confidence decays with the misses.
             conf = c.confidence * (1.0 - tr.misses / (self.off_frames + 1))
             # A fresh measurement wins; if this frame missed, keep the last one.

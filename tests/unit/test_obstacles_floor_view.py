@@ -127,3 +127,38 @@ def test_offline_eval_calibrates_like_the_node():
     assert statuses[0] == "uncalibrated" and statuses[-1] == "ok"
     assert runner.det.camera_height_m == pytest.approx(1.52, abs=0.01)
     assert [e["kind"] for e in runner.calibration_events] == ["adopted"]
+
+
+def test_step_down_is_still_said_after_its_edge_went_below_the_view():
+    # Walking at 1.2 m/s towards a 14 cm kerb, head 12 deg down: the lowest image row meets the
+    # ground 1.66 m ahead, so the edge leaves the view there. The warning is kept for DROP_HOLD_S
+    # (at most at the nearest lower ground in view), then the status alone says the floor is not
+    # in view (standing at the kerb looking at the road: no made-up distance forever).
+    from services.obstacles.detector import DROP_HOLD_S
+
+    det = ObstacleDetector(CFG, D455_640, 1.6, calibrated=True)
+    scene = Scene(step_y_m=3.0, step_depth_m=0.14)
+    frame_ns = 33_333_333
+    out = []
+    k = 0
+    y = 0.6
+    while y < 2.0:  # edge 2.4 m -> 1.0 m ahead
+        T = camera_pose(0, y, 1.6, 0, 12.0, 1.0)
+        res = det.process(render_depth(scene, T), k * frame_ns, attitude(T))
+        out.append((3.0 - y, res))
+        k += 1
+        y += 1.2 * frame_ns * 1e-9
+    seen = [(d, r) for d, r in out if d > 1.8]
+    assert all(any(h.kind == "drop_off" and h.sector == "ahead" for h in r.hazards) for d, r in seen[2:])
+    below = [(d, r) for d, r in out if d < 1.5]
+    assert below and all(r.status == "floor_not_in_view" for d, r in below)
+    for d, r in below:
+        drops = [h for h in r.hazards if h.kind == "drop_off" and h.sector == "ahead"]
+        assert drops and drops[0].distance_m <= 1.9 and "below the view" in r.detail  # <= the nearest lower ground
+    # Standing still at the kerb looking at the road: the hold runs out.
+    stop_k = k
+    while (k - stop_k) * frame_ns * 1e-9 < DROP_HOLD_S + 0.3:
+        res = det.process(render_depth(scene, T), k * frame_ns, attitude(T))
+        k += 1
+    assert res.status == "floor_not_in_view" and res.clear_ahead_m is None
+    assert not [h for h in res.hazards if h.kind == "drop_off"]
