@@ -20,9 +20,15 @@ Single test scenes (e.g. a box at a given distance, camera at a given pitch/roll
     color, depth_m, labels = Renderer(w, D455_COLOR).render(look_pose(0, 0, 1.6, 90, pitch_deg=-20, roll_deg=3))
     depth_mm = DepthNoise(seed=0).apply(depth_m)
 
+Side webcams: ``side_width``/``side_height``/``side_hfov_deg`` (default the paper's 640x480 ~60
+deg ``WEBCAM``; e.g. 1920x1080 at 30 deg for a tele lens), reported in their CameraInfo;
+``side_render_scale`` < 1 ray-casts them at that fraction and resizes (``render.ScaledRenderer``:
+cheap recordings whose side pixels no detector reads); ``wayguide sim --side-cameras right``
+renders one side only.
+
 Modules: ``world`` (primitives Plane/Box/Quad/Cylinder, materials, procedural textures,
 HazardSpec), ``render`` (Renderer, DepthNoise, Intrinsics), ``motion`` (Walker with gait,
-ImuModel), ``traffic`` (Road, Vehicle, VEHICLE_CLASSES, vehicle_box_px), ``scenarios``
+ImuModel), ``traffic`` (Road, Vehicle, VEHICLE_CLASSES, vehicle_box_px, scripted_vehicles), ``scenarios``
 (SCENARIOS), ``simulator`` (Simulator, SimFrame), ``cli`` (``wayguide sim``, write_recording).
 
 Frames and conventions
