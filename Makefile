@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
 
-.PHONY: demo test test-unit test-integration test-compose bench setup system-deps clean
+.PHONY: demo test test-unit test-integration test-compose test-compose-v2 bench setup system-deps clean
 
 setup: system-deps $(STAMP)
 
@@ -32,6 +32,10 @@ test-integration: setup
 
 test-compose: setup
 	$(BIN)/python -m pytest -q tests/compose
+
+# The compose tests under Docker Compose v2 (Debian trixie's package, fetched by apt into .build/tools).
+test-compose-v2: setup
+	WAYGUIDE_COMPOSE="$$(bash docker/get-compose-v2.sh)" $(BIN)/python -m pytest -q tests/compose
 
 bench: setup
 	$(BIN)/python bench/transport.py

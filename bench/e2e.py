@@ -224,6 +224,8 @@ def summarize(label: str, trials: list[dict], probe: dict | None = None) -> dict
            "max_ms": max(ok) if ok else math.nan,
            "earcon_median_ms": statistics.median(ear) if ear else None, "earcon_p99_ms": percentile(ear, 0.99) if ear else None}
     row["hops"] = hop_table(trials, probe)
+    row["per_trial"] = [{k: t.get(k) for k in ("trial", "hazard", "speech_ms", "earcon_ms", "voice_latency_ms")}
+                        for t in trials]
     row["meets_target"] = bool(ok) and len(ok) == len(trials) and row["median_ms"] < TARGET_MEDIAN_MS \
         and row["p99_ms"] < TARGET_P99_MS
     return row
@@ -462,6 +464,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=str(REPO / "results" / "e2e.json"))
     args = p.parse_args(argv)
     rows = []
+    load_before = os.getloadavg()
     if args.mode in ("host", "both"):
         rows.append(summarize("one host (loopback)", run_host(args.trials)))
     if args.mode in ("compose", "both"):
@@ -481,7 +484,10 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"target": {"median_ms": TARGET_MEDIAN_MS, "p99_ms": TARGET_P99_MS}, "rows": rows,
-                               "cpu_count": os.cpu_count(), "time": time.strftime("%Y-%m-%dT%H:%M:%S")}, indent=2))
+                               "cpu_count": os.cpu_count(),
+                               # the machine is shared: its load says how pessimistic these numbers are
+                               "loadavg_1_5_15_before": [round(x, 2) for x in load_before],
+                               "loadavg_1_5_15_after": [round(x, 2) for x in os.getloadavg()], "time": time.strftime("%Y-%m-%dT%H:%M:%S")}, indent=2))
     return 0
 
 

@@ -1,9 +1,13 @@
 """The compose stack under test: build the image, make certificates, bring compose.yaml up, faults.
 
 Driven with the ``docker`` Python package (containers, networks, health, logs) and the compose
-command line (``docker compose`` v2, else ``docker-compose`` 1.29) for up/down. Every test
-session uses its own compose project (``wgtest<pid>``), so a developer's running stack is never
-touched. With no Docker engine (or no compose command) every test here is skipped, with the reason.
+command line for up/down: ``$WAYGUIDE_COMPOSE`` if set (e.g. ``docker compose``, ``docker-compose``,
+a path to a v2 binary), else ``docker compose`` (v2) if it answers, else ``docker-compose`` (1.29 or
+v2). Every test session uses its own compose project (``wgtest<pid>``), so a developer's running
+stack is never touched; what a killed earlier session left (its pytest process gone) is removed at
+the start, and the teardown removes this session's containers and networks by their compose
+labels even when ``compose down`` fails. With no Docker engine (or no compose command) every test
+here is skipped, with the reason.
 
 What runs where (compose.yaml): headset pod = router-headset, capture, voice; belt-pack pod =
 router-beltpack, odometry, obstacles, crossroad; the link between the pods is ``link_net`` over
@@ -17,7 +21,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
-import shutil
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -51,15 +54,75 @@ def _engine():
 
 
 def _compose_command() -> list[str] | None:
-    for cmd in (["docker", "compose"], ["docker-compose"]):
-        if shutil.which(cmd[0]) is None:
-            continue
+    """The compose command line (wayguide.deploy.compose_command); a broken $WAYGUIDE_COMPOSE fails."""
+    from wayguide.deploy import compose_command
+    from wayguide.errors import ConfigError
+
+    try:
+        cc = compose_command()
+    except ConfigError as exc:
+        pytest.fail(str(exc))
+    return None if cc is None else list(cc.argv)
+
+
+#: Compose projects the compose tests and bench/e2e.py make: <prefix><pid of the pytest/bench process>.
+TEST_PROJECT_PREFIXES = ("wgtest", "wge2e")
+#: One-off containers of a test session carry this label (value: the project).
+ONE_OFF_LABEL = "wayguide.test"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: alive
+        return True
+    return True
+
+
+def _stale_projects(client) -> set[str]:
+    """Test projects on this engine whose process is gone (a session killed before its teardown)."""
+    projects: set[str] = set()
+    for c in client.containers.list(all=True, filters={"label": "com.docker.compose.project"}):
+        projects.add(c.labels.get("com.docker.compose.project", ""))
+    for c in client.containers.list(all=True, filters={"label": ONE_OFF_LABEL}):
+        projects.add(c.labels.get(ONE_OFF_LABEL, ""))
+    for n in client.networks.list(filters={"label": "com.docker.compose.project"}):
+        projects.add((n.attrs.get("Labels") or {}).get("com.docker.compose.project", ""))
+    stale = set()
+    for p in projects:
+        for prefix in TEST_PROJECT_PREFIXES:
+            pid = p[len(prefix):]
+            if p.startswith(prefix) and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                stale.add(p)
+    return stale
+
+
+def purge_project(client, project: str) -> list[str]:
+    """Remove every container (compose's and one-offs) and network of ``project``; returns their names."""
+    import docker.errors
+
+    gone = []
+    filters = [{"label": f"com.docker.compose.project={project}"}, {"label": f"{ONE_OFF_LABEL}={project}"}]
+    for f in filters:
+        for c in client.containers.list(all=True, filters=f):
+            try:
+                c.remove(force=True, v=True)
+                gone.append(c.name)
+            except docker.errors.NotFound:
+                continue  # removed meanwhile
+            except docker.errors.APIError as exc:
+                print(f"purge {project}: container {c.name}: {exc}")
+    for n in client.networks.list(filters={"label": f"com.docker.compose.project={project}"}):
         try:
-            if subprocess.run([*cmd, "version"], capture_output=True, timeout=30).returncode == 0:
-                return cmd
-        except (OSError, subprocess.TimeoutExpired):
+            n.remove()
+            gone.append(n.name)
+        except docker.errors.NotFound:
             continue
-    return None
+        except docker.errors.APIError as exc:
+            print(f"purge {project}: network {n.name}: {exc}")
+    return gone
 
 
 def missing_services(names) -> list[str]:
@@ -78,22 +141,50 @@ def docker_client():
     client, why = _engine()
     if client is None:
         pytest.skip(why)
-    if _compose_command() is None:
-        pytest.skip("no compose command (neither `docker compose` nor `docker-compose` works)")
+    compose = _compose_command()
+    if compose is None:
+        pytest.skip("no compose command (neither `docker compose` nor `docker-compose` works; "
+                    "or set WAYGUIDE_COMPOSE)")
+    for project in sorted(_stale_projects(client)):
+        print(f"removing what a killed test session left: {project}: {purge_project(client, project)}")
+    print(f"compose: {' '.join(compose)}")
     return client
 
 
 @pytest.fixture(scope="session")
-def image(docker_client) -> str:
-    """docker/build.sh: the base from debootstrap (once per machine), the image when sources changed."""
+def walk_render(request):
+    """The simulated walk's render, started in the background before the image build when a
+    selected test replays it and it is not cached (tests/compose/recordings.py); None otherwise."""
+    from tests.compose.recordings import start_render
+
+    if not any("walk" in getattr(item, "fixturenames", ()) for item in request.session.items):
+        yield None
+        return
+    if importlib.util.find_spec("services.capture.sim.cli") is None:
+        yield None  # the walk fixture skips with the reason
+        return
+    proc = start_render()
+    yield proc
+    if proc is not None and proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+@pytest.fixture(scope="session")
+def image(docker_client, walk_render) -> str:
+    """docker/build.sh: the base from debootstrap (once per machine), the image when sources changed.
+
+    Returns the content tag (<repo>:src-<hash of the sources>): it keeps naming this tree's image
+    even if another checkout on the engine rebuilds the moving tag meanwhile."""
     tag = os.environ.get("WG_IMAGE", "wayguide/wayguide:dev")
     t0 = time.monotonic()
     proc = subprocess.run(["bash", str(REPO / "docker" / "build.sh")], cwd=REPO, capture_output=True, text=True,
                           timeout=BUILD_TIMEOUT_S, env={**os.environ, "WAYGUIDE_IMAGE": tag})
     if proc.returncode != 0:
         pytest.fail(f"docker/build.sh failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    print(f"image {tag} ready in {time.monotonic() - t0:.0f} s")
-    return proc.stdout.strip().splitlines()[-1]
+    built = proc.stdout.strip().splitlines()[-1]
+    print(f"image {built} ready in {time.monotonic() - t0:.0f} s")
+    return built
 
 
 def make_readable_by_container(path: Path) -> None:
@@ -145,12 +236,15 @@ class Stack:
         self.run_compose("up", "-d", "--no-build", *services)
 
     def down(self) -> None:
-        for c in self.one_offs:
-            try:
-                c.remove(force=True)
-            except Exception as exc:  # already gone
-                print(f"removing {c.name}: {exc}")
-        self.run_compose("down", "-v", "-t", "2", timeout=180)
+        """compose down; whatever it leaves (or all, if it fails) goes by the project's labels."""
+        failure = None
+        try:
+            self.run_compose("down", "-v", "-t", "2", timeout=180)
+        except (AssertionError, subprocess.TimeoutExpired) as exc:
+            failure = exc
+        left = purge_project(self.client, self.project)
+        if failure is not None:
+            raise AssertionError(f"compose down failed (removed by label instead: {left}): {failure}")
 
     # -- containers ---------------------------------------------------------------------------
     def container(self, service: str):
@@ -217,7 +311,7 @@ class Stack:
             self.image, command, entrypoint=entrypoint, name=f"{self.project}_{name}_{len(self.one_offs)}",
             network_mode=f"container:{self.container(pod).id}", environment=self._bus_env(), detach=True,
             volumes={str(self.recordings): {"bind": "/recordings", "mode": "ro"}, **(volumes or {})},
-            labels={"wayguide.test": self.project})
+            labels={ONE_OFF_LABEL: self.project})
         self.one_offs.append(c)
         return c
 
@@ -256,9 +350,10 @@ def wait_exit(container, timeout_s: float) -> int:
     return int(result.get("StatusCode", -1))
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def stack(docker_client, image, certs, tmp_path_factory):
-    """compose.yaml up with the closed bus (mutual TLS between the pods); down afterwards."""
+    """compose.yaml up with the closed bus (mutual TLS between the pods), once for all the compose
+    tests (each up/down costs ~20-30 s on 2 cores); down afterwards."""
     compose = _compose_command()
     recordings = tmp_path_factory.mktemp("recordings")
     recordings.chmod(0o755)

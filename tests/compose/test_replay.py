@@ -13,10 +13,8 @@ all but the corrupt-input test.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import shutil
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -27,14 +25,11 @@ import pytest
 
 from tests.compose.conftest import (BELTPACK_SERVICES, DEVICE, HEADSET_SERVICES, REPO, observed, require_services,
                                     wait_exit)
+from tests.compose.recordings import ensure_walk
 
 pytestmark = pytest.mark.compose
 
-SCENARIO, SEED, WALK_S = "crossing", 7, 24.0
-#: One lane and a 4 s wait keep the walk short (kerb ~9 s, crossing ~13-19 s): the simulator
-#: renders ~15 frames/s on these machines, so the recording is made once per simulator version.
-#: Frames JPEG/PNG compressed, as capture sends them across the link.
-SIM_PARAMS = {"lanes": 1, "wait_s": 4.0}
+# The walk (scenario, seed, length, simulator parameters) and its cache: tests/compose/recordings.py.
 #: The issue: "the headset says the crossing assistant is offline within 2 s".
 OFFLINE_WITHIN_S = 2.0
 #: After the link is back, the headset must hear the crossing assistant again within this long
@@ -72,39 +67,15 @@ class Walk:
     camera_height_m: float
 
 
-def _sim_source_hash() -> str:
-    h = hashlib.sha256()
-    for p in sorted((REPO / "services" / "capture" / "sim").glob("*.py")):
-        h.update(p.read_bytes())
-    return h.hexdigest()[:12]
-
-
-def walk_recording(tmp_dir: Path) -> Path:
-    """The simulated walk, made once per simulator version (cached under .build/recordings)."""
-    from services.capture.sim.cli import write_recording
-
-    cache = REPO / ".build" / "recordings"
-    cache.mkdir(parents=True, exist_ok=True)
-    params = "-".join(f"{k}{v}" for k, v in sorted(SIM_PARAMS.items()))
-    path = cache / f"{SCENARIO}-s{SEED}-{int(WALK_S)}s-{params}-{_sim_source_hash()}.mcap"
-    if not path.exists():
-        made = Path(write_recording(SCENARIO, SEED, WALK_S, tmp_dir, side_cameras=True, device=DEVICE,
-                                    compress=True, **SIM_PARAMS))
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        shutil.copy(made, tmp)
-        tmp.rename(path)
-    return path
-
-
 @pytest.fixture(scope="module")
-def walk(tmp_path_factory) -> Walk:
+def walk(walk_render) -> Walk:
     try:
         import services.capture.sim.cli  # noqa: F401
     except ImportError as exc:
         pytest.skip(f"waits on the simulator: services.capture.sim.cli.write_recording ({exc})")
     from services.capture.recording import read_recording
 
-    path = walk_recording(tmp_path_factory.mktemp("sim"))
+    path = ensure_walk(walk_render)  # rendered in the background since the session started
     counts: Counter = Counter()
     first = last = None
     height = 0.0

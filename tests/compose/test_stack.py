@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from tests.compose.conftest import DEVICE, wait_exit
+from tests.compose.conftest import DEVICE, ONE_OFF_LABEL, wait_exit
 
 pytestmark = pytest.mark.compose
 
@@ -70,7 +70,7 @@ def test_link_network_outsider_gets_no_session(stack, docker_client):
         c = docker_client.containers.run(
             stack.image, ["-c", OUTSIDER, endpoint], entrypoint=["python"], detach=True,
             network=net.name, volumes={str(stack.certs / "ca.pem"): {"bind": "/certs/ca.pem", "mode": "ro"}},
-            labels={"wayguide.test": stack.project})
+            labels={ONE_OFF_LABEL: stack.project})
         stack.one_offs.append(c)
         assert wait_exit(c, 60) == 0
         out = c.logs().decode(errors="replace")
