@@ -144,11 +144,26 @@ def main(argv: list[str] | None = None) -> int:
             for i, (name, dur) in enumerate(chosen)]
     print(f"odometry bench: {len(jobs)} walks {[f'{a}:{b}' for a, b, _, _ in jobs]}, methods {list(methods)}", flush=True)
     t0 = time.time()
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    walks = []
+
+    def keep(w: dict) -> None:
+        # written after every walk (marked partial), so a run cut short still leaves its walks
+        walks.append(w)
+        partial = {"seeds": seeds, "partial": True, "walks_done": [x["walk"] for x in walks],
+                   "walks": [r for x in walks for r in x["rows"]]}
+        out.write_text(json.dumps(partial, indent=2, default=float) + "\n")
+
     if args.jobs > 1:
         with mp.get_context("spawn").Pool(args.jobs) as pool:
-            walks = pool.map(one_walk, jobs)
+            for w in pool.imap_unordered(one_walk, jobs):
+                keep(w)
     else:
-        walks = [one_walk(j) for j in jobs]
+        for j in jobs:
+            keep(one_walk(j))
+    order = {f"{a}:{b}": i for i, (a, b, _, _) in enumerate(jobs)}
+    walks.sort(key=lambda w: order[w["walk"]])
     rows = [r for w in walks for r in w["rows"]]
     for m in methods:
         print(f"\n== {m} ==")
@@ -185,11 +200,9 @@ def main(argv: list[str] | None = None) -> int:
                      for p_, q in zip(sb["auto"]["pairs"], sb["flow"]["pairs"])],
                     [("pair", "pair", ""), ("auto_m", "auto_m", ".4f"), ("auto_deg", "auto_deg", ".3f"),
                      ("flow_m", "flow_m", ".4f"), ("flow_deg", "flow_deg", ".3f")]))
-    result = {"seeds": seeds, "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
+    result = {"seeds": seeds, "partial": False, "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
               "walks": rows, "summary": summary, "slambook2": sb, "wall_s": time.time() - t0,
               "note": "ms per frame measured on a shared 2-core machine with other jobs running: indicative"}
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2, default=float) + "\n")
     from wayguide.config import effective_path_for, write_effective
 
