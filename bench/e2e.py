@@ -14,8 +14,14 @@ tone, if voice plays one) is timed too. In compose mode the driver runs in a con
 headset's network namespace: frames go headset -> TLS -> belt-pack (obstacles), the request comes
 back belt-pack -> TLS -> headset (voice). One clock (the driver's) times both ends.
 
-Targets (issue 6): median < 100 ms, p99 < 200 ms. Results: a table on stdout, JSON in
-``results/e2e.json``.
+Per hop (from the stamps): the hazard frame -> the frame that raised the hazard (obstacles wants it
+on 2 frames) -> its ``obstacles/hazards`` at the headset -> ``voice/request`` -> voice "started".
+In compose mode a probe in the belt-pack's namespace (``--mode probe``) also notes when the
+trigger frame's depth and its hazards message arrive there, splitting up-link, obstacles' work
+and down-link. All containers share one kernel clock.
+
+Targets (issue 6): median < 100 ms, p99 < 200 ms. Results: tables on stdout, JSON in
+``results/e2e.json`` (with the load average: the machine is shared).
 """
 
 from __future__ import annotations
@@ -318,7 +324,9 @@ def run_host(trials: int) -> list[dict]:
     procs = []
     try:
         for svc in ("obstacles", "voice"):
-            extra = ["--camera-height", str(CAMERA_HEIGHT_M)] if svc == "obstacles" else []
+            # voice watches only what runs here: otherwise its "odometry, crossroad and capture are not
+            # running" (said when its start-up grace ends, during the first trials) holds up a warning
+            extra = ["--camera-height", str(CAMERA_HEIGHT_M)] if svc == "obstacles" else ["--watched", "obstacles"]
             procs.append(subprocess.Popen([sys.executable, "-m", "wayguide.cli", svc, "--device", DEVICE,
                                            "--connect", endpoint, *extra], cwd=REPO, env=env,
                                           stdout=open(logs / f"{svc}.log", "w"), stderr=subprocess.STDOUT))
@@ -380,8 +388,8 @@ def bus_env(compress: bool) -> list[str]:
     return [a for k, v in env.items() for a in ("-e", f"{k}={v}")]
 
 
-def run_compose(trials: int, keep: bool, compress: bool = True, full: bool = False) -> tuple[list[dict], dict]:
-    """(trials, belt-pack probe arrivals). ``full``: odometry and crossroad run too (their CPU share)."""
+def run_compose(trials: int, keep: bool, compress: bool = True) -> tuple[list[dict], dict]:
+    """(trials, belt-pack probe arrivals): obstacles on the belt-pack, voice on the headset, over mTLS."""
     from wayguide.certs import make_device_certs
 
     image = subprocess.run(["bash", str(REPO / "docker" / "build.sh")], cwd=REPO, capture_output=True, text=True,
@@ -401,7 +409,6 @@ def run_compose(trials: int, keep: bool, compress: bool = True, full: bool = Fal
            "WG_COMPRESS_IMAGES": "true" if compress else "false"}
     cc = [*compose_cmd(), "-f", str(REPO / "compose.yaml")]
     services = ["headset", "beltpack", "router-headset", "router-beltpack", "obstacles", "voice"]
-    services += ["odometry", "crossroad"] if full else []
     probe_name = f"{project}_probe"
     try:
         subprocess.run([*cc, "up", "-d", "--no-build", *services], cwd=REPO, env=env, check=True, capture_output=True)
@@ -459,8 +466,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keep", action="store_true", help="leave the compose stack up")
     p.add_argument("--compress", action=argparse.BooleanOptionalAction, default=True,
                    help="compose mode: frames PNG-compressed on the link, as capture sends them (default on)")
-    p.add_argument("--full", action="store_true",
-                   help="compose mode: odometry and crossroad run too (the belt-pack's whole CPU load)")
     p.add_argument("--out", default=str(REPO / "results" / "e2e.json"))
     args = p.parse_args(argv)
     rows = []
@@ -469,8 +474,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(summarize("one host (loopback)", run_host(args.trials)))
     if args.mode in ("compose", "both"):
         label = f"compose headset<->belt-pack (mTLS{', PNG depth' if args.compress else ', raw depth'})"
-        label += ", + odometry, crossroad" if args.full else ""
-        trials, probe = run_compose(args.trials, args.keep, args.compress, args.full)
+        trials, probe = run_compose(args.trials, args.keep, args.compress)
         rows.append(summarize(label, trials, probe))
     print(f"{'mode':48s} {'warned':>8s} {'median ms':>10s} {'p99 ms':>8s} {'max ms':>8s} {'earcon med':>10s}  target")
     for r in rows:

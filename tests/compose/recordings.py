@@ -1,7 +1,7 @@
 """The simulated walk the compose replay tests play, made once per simulator version.
 
-Rendering it takes minutes on 2 cores (and is needed again whenever ``services/capture/sim``
-changes, which on a fresh clone means always: the cache is ``.build/recordings``, not committed).
+Rendering it takes minutes on 2 cores, and again whenever ``services/capture/sim`` changes (the
+file is named by a hash of those sources and cached in :data:`CACHE_DIR`).
 So the compose session starts it in a subprocess *before* the image build (:func:`start_render`,
 from the ``image`` fixture) and the ``walk`` fixture waits for it (:func:`ensure_walk`): the image
 build (I/O and network bound: debootstrap, wheels, layer export) and the render (CPU bound) overlap.
@@ -27,7 +27,10 @@ SCENARIO, SEED, WALK_S = "crossing", 7, 24.0
 #: renders ~15 frames/s on these machines, so the recording is made once per simulator version.
 #: Frames JPEG/PNG compressed, as capture sends them across the link.
 SIM_PARAMS = {"lanes": 1, "wait_s": 4.0}
-CACHE_DIR = REPO / ".build" / "recordings"
+#: The cache: outside the work tree, so a fresh clone (CI) on a machine that rendered this simulator
+#: version before reuses it. Keyed by the simulator's sources, so a stale file is never used; the
+#: tests work the same with an empty cache (they render). WAYGUIDE_CACHE_DIR moves it.
+CACHE_DIR = Path(os.environ.get("WAYGUIDE_CACHE_DIR") or Path.home() / ".cache" / "wayguide") / "recordings"
 #: The longest a render may take (measured ~4-6 min on 2 busy cores; generous for a slow CI).
 RENDER_TIMEOUT_S = 1200
 
