@@ -38,8 +38,8 @@ GYRO_BIAS_WALK_RADPS_SQRT_S = 2e-4
 #: Turn-on bias after factory calibration (BMI055: +-0.1 deg/s typical ~ 0.002 rad/s; 0.005 is
 #: a generous 1-sigma) -- the initial uncertainty of the filter.
 GYRO_BIAS_INITIAL_SIGMA_RADPS = 0.005
-#: A visual rotation further than this many sigmas (per axis, chi-square on 3 axes) from the
-#: gyro's is an outlier: the usual 5-sigma gate of an innovation test.
+#: A visual rotation whose innovation is beyond this many sigmas per axis (squared Mahalanobis
+#: distance over 3 * GATE_SIGMA^2, a loose gate: only clear failures are replaced) is an outlier.
 GATE_SIGMA = 5.0
 #: Error of the gyro's rotation in proportion to the rotation itself (1-sigma): BMI055
 #: sensitivity tolerance and cross-axis sensitivity (~1% each) plus the IMU-to-camera mounting
