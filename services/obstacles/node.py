@@ -186,6 +186,9 @@ class ObstaclesNode:
         if self.cfg.camera_height_m > 0:
             return  # a height given on the command line is the user's word: never changed
         ev = self.online.update(res, res.stamp_ns * 1e-9)
+        if self.calibration_note and not self.online.disagreeing:
+            log.info("calibration of %r: the measured floor agrees again", self.cfg.user)
+            self.calibration_note = ""
         if ev is None:
             return
         det.set_height(self.online.height_m, self.online.calibrated)
