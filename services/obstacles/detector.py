@@ -86,6 +86,21 @@ def beyond_a_step(height_m: np.ndarray, candidate: np.ndarray) -> np.ndarray:
     return np.maximum.accumulate(jump, axis=0)[::-1]
 
 
+def _bottom_of_view_m(geo: cl.Geometry, cfg, plane_h_m: float) -> float | None:
+    """Where the lowest image row meets the floor plane in the corridor (horizontal distance):
+    a drop-off edge below the view is nearer than this."""
+    d_up, d_fw, d_rt = geo.d_up[-1], geo.d_fw[-1], geo.d_rt[-1]
+    ok = d_up < -1e-3
+    if not ok.any():
+        return None
+    z = np.where(ok, plane_h_m / -np.where(ok, d_up, -1.0), np.inf)  # the rays' floor crossings
+    lat, fw = z * d_rt, z * d_fw
+    inside = ok & (np.abs(lat) <= cfg.corridor_width_m / 2) & (fw > 0)
+    if not inside.any():
+        return None
+    return float(np.min(np.hypot(fw, lat)[inside]))
+
+
 @dataclass
 class FrameResult:
     stamp_ns: int
@@ -270,7 +285,7 @@ class ObstacleDetector:
                 # The ground in view is lower than the floor: a drop-off seen ahead a moment ago
                 # has gone below the view as the user walked up to it (looking 10-16 deg down the
                 # lowest image row meets the ground 1.4-1.7 m ahead). Keep warning for a while.
-                held = self.tracker.held("ahead", "drop", stamp_ns, DROP_HOLD_S, lf.near_m)
+                held = self.tracker.held("ahead", "drop", stamp_ns, DROP_HOLD_S, _bottom_of_view_m(geo, cfg, plane.height_m))
                 if held is not None:
                     cands.append(held)
                     flags.append("step down ahead, its edge below the view")

@@ -154,7 +154,7 @@ def test_step_down_is_still_said_after_its_edge_went_below_the_view():
     assert below and all(r.status == "floor_not_in_view" for d, r in below)
     for d, r in below:
         drops = [h for h in r.hazards if h.kind == "drop_off" and h.sector == "ahead"]
-        assert drops and drops[0].distance_m <= 1.9 and "below the view" in r.detail  # <= the nearest lower ground
+        assert drops and drops[0].distance_m <= 1.75 and "below the view" in r.detail  # <= where the view starts
     # Standing still at the kerb looking at the road: the hold runs out.
     stop_k = k
     while (k - stop_k) * frame_ns * 1e-9 < DROP_HOLD_S + 0.3:
