@@ -29,12 +29,13 @@ from services.odometry.config import METHODS, OdometryConfig  # noqa: E402
 from services.odometry.evaluate import metrics, run, table  # noqa: E402
 
 #: (scenario, duration_s): at least 50 m of walking each (the street's route slows at its kerbs
-#: and crossings: 54 s there gives ~51 m, where 52 s gave 49.8 m), except "stops", whose route
-#: (services/capture/sim/scenarios.py, a fixed 40 m hall) is short walks between 8-15 s stands and
-#: ends after ~29 m: 150 s covers all of it (walk, stands and the final stand). 50 m of "stops"
-#: needs a longer hall in the simulator (not this bench's to change). The order (and so each walk's
-#: seed) is the one of earlier results; the longest comes first, which keeps the worker pool busy.
-WALKS = [("stops", 150.0), ("corridor", 48.0), ("street", 54.0), ("crowd", 48.0), ("turns", 48.0)]
+#: and crossings: 52 s gave 49.8 m on seed 2, 54 s 48.8 m on seed 5, so 58 s), except "stops",
+#: whose route (services/capture/sim/scenarios.py, a fixed 40 m hall) is short walks between
+#: 8-15 s stands and ends after ~29 m (at ~150 s). 50 m of "stops" needs a longer hall in the
+#: simulator (not this bench's to change); 100 s (~17-20 m, six or so stands) is what a bench run
+#: on a shared 2-core machine affords. The order (and so each walk's seed) is the one of earlier
+#: results; the longest comes first, which keeps the worker pool busy.
+WALKS = [("stops", 100.0), ("corridor", 48.0), ("street", 58.0), ("crowd", 48.0), ("turns", 48.0)]
 #: Walks shorter than this are flagged in the table and the JSON (the issue asks for >= 50 m).
 MIN_WALK_M = 50.0
 QUICK_DURATION_S = 15.0

@@ -54,7 +54,9 @@ class OdometryConfig:
     gravity_window_s: float = 2.0  # averaging window of specific force and visual acceleration
     gravity_correct_s: float = 1.0  # time constant of levelling the world (0: off)
     still_window_s: float = 0.5
-    gyro_fusion: bool = True  # online gyro-bias Kalman from the visual rotation + rotation fusion (gyrofusion.py)
+    # gyro check of flow rotations with an online bias (gyrofusion.py): off, measured no better
+    # (corridor seed 1: 0.93 % drift against 0.74 % without; street seed 102: no change)
+    gyro_fusion: bool = False
     distance_anchor_m: float = 0.25  # walked distance grows in chords of this length (no noise while still)
     mask_every_n: int = 3  # node: publish the dynamic mask every n frames
 
