@@ -11,10 +11,11 @@ Per frame, ``auto``:
    and the pose is published with ``valid = false`` and the reason (dark, blank wall too close,
    everything moving...).
 
-With a gyro, ``gyrofusion.GyroBiasFusion`` learns the gyro's bias while walking from the visual
-rotation (a small Kalman filter); a flow step whose rotation disagrees with the bias-corrected
-gyro beyond a 5-sigma innovation gate takes the gyro's rotation instead (the reason says so), and
-the X-shape / fit / hold-still steps turn with the bias-corrected gyro.
+With ``[odometry].gyro_fusion`` (off by default: measured no better, see the README),
+``gyrofusion.GyroBiasFusion`` learns the gyro's bias while walking from the visual rotation (a
+small Kalman filter); a flow step whose rotation disagrees with the bias-corrected gyro beyond its
+innovation gate takes the gyro's rotation instead (the reason says so), and the X-shape / fit /
+hold-still steps turn with the bias-corrected gyro.
 
 The world is kept level (:class:`GravityAligner`): the mean specific force minus the mean
 acceleration of the visual trajectory is gravity, and the attitude is turned toward it a little
