@@ -129,13 +129,18 @@ def _parse_wav_header(header: bytes) -> tuple[int, int, int]:
     raise DeviceError(f"espeak-ng output: no 'data' chunk in the first {len(header)} bytes")
 
 
+def _spawn_espeak(cmd: list[str]) -> subprocess.Popen:
+    """Start espeak-ng waiting for its text on stdin: it loads its voice and data files first."""
+    try:
+        return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, bufsize=0)
+    except OSError as exc:
+        raise DeviceError(f"espeak-ng: could not run {cmd[0]!r}: {exc}") from None
+
+
 class _EspeakSynthesis(Synthesis):
-    def __init__(self, cmd: list[str], text: str) -> None:
-        try:
-            self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                         stderr=subprocess.PIPE, bufsize=0)
-        except OSError as exc:
-            raise DeviceError(f"espeak-ng: could not run {cmd[0]!r}: {exc}") from None
+    def __init__(self, proc: subprocess.Popen, text: str) -> None:
+        self.proc = proc
         self._cancelled = False
         try:
             self.proc.stdin.write(text.encode("utf-8"))
@@ -203,6 +208,15 @@ class _EspeakSynthesis(Synthesis):
                 f.close()
 
 
+def _close_proc(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait()
+    for f in (proc.stdin, proc.stdout, proc.stderr):
+        if f is not None:
+            f.close()
+
+
 class EspeakBackend(TtsBackend):
     name = "espeak"
 
@@ -215,9 +229,39 @@ class EspeakBackend(TtsBackend):
             raise ConfigError(f"voice: expected an espeak-ng voice name like 'en-us', got {voice!r}")
         self.cmd = [exe, "-v", voice, "-s", str(int(rate_wpm)), "--stdout"]
         self.voice = voice
+        # One espeak-ng process is kept started and waiting for text: a fresh process spends
+        # 50-450 ms opening its ~470 data files and libraries before the first sample (measured in
+        # the voice container on fuse-overlayfs, docs/deployment.md), a waiting one answers in <1 ms.
+        self._spare: subprocess.Popen | None = None
+        self._lock = threading.Lock()
+        self._prespawn()
+
+    def _prespawn(self) -> None:
+        try:
+            self._spare = _spawn_espeak(self.cmd)
+        except DeviceError as exc:
+            log.warning("voice: could not start a waiting espeak-ng (%s); each request will start one", exc)
+            self._spare = None
 
     def start(self, text: str) -> Synthesis:
-        return _EspeakSynthesis(self.cmd, text)
+        with self._lock:
+            proc = self._spare
+            self._spare = None
+            if proc is None or proc.poll() is not None:
+                if proc is not None:
+                    log.warning("voice: the waiting espeak-ng had exited (code %s); starting a new one",
+                                proc.returncode)
+                    _close_proc(proc)
+                proc = _spawn_espeak(self.cmd)
+            synthesis = _EspeakSynthesis(proc, text)
+            self._prespawn()
+        return synthesis
+
+    def close(self) -> None:
+        with self._lock:
+            if self._spare is not None:
+                _close_proc(self._spare)
+                self._spare = None
 
 
 class _GeneratorSynthesis(Synthesis):

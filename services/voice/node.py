@@ -137,6 +137,8 @@ class VoiceNode:
             self._cancel_playback(pb)
         for t in self._threads:
             t.join(timeout=2.0)
+        for backend in {id(b): b for b in (self.backend, self.urgent_backend) if b is not None}.values():
+            backend.close()
         self.heartbeat.stop()
 
     def _counters(self) -> dict[str, int]:

@@ -155,3 +155,24 @@ def test_threaded_synthesis_reports_backend_errors():
 
     with pytest.raises(DeviceError, match="truncated"):
         list(_ThreadedSynthesis(broken(), 22050))
+
+
+@needs_espeak
+def test_espeak_keeps_one_process_waiting_and_reaps_it_on_close():
+    backend = EspeakBackend()
+    try:
+        waiting = backend._spare
+        assert waiting is not None and waiting.poll() is None  # started before any text came
+        syn = backend.start("One.")
+        assert syn.proc is waiting  # the request took the waiting process
+        assert backend._spare is not None and backend._spare is not waiting  # and the next one waits
+        assert sum(len(c) for c in syn) > 0
+        # a waiting process that died is replaced, not used
+        backend._spare.kill()
+        backend._spare.wait()
+        audio, _ = backend.synthesize("Two.")
+        assert len(audio) > 0
+    finally:
+        spare = backend._spare
+        backend.close()
+    assert spare.poll() is not None
