@@ -129,9 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--camera", choices=["recording", "realsense"], default="recording",
                         help="recording (default: a simulated walk to a crossing) or the real D455")
     parser.add_argument("--recording", help="an MCAP recording to replay instead of simulating one")
-    parser.add_argument("--scenario", default="crossing")
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--duration", type=float, default=60.0, help="seconds of simulated walk")
+    parser.add_argument("--preset", default="tele-crossing",
+                        help="the simulated walk (services/capture/sim/presets.py; default: a walk to a "
+                             "one-way road, a wait for the gap and the crossing, with a tele side camera)")
+    parser.add_argument("--scenario", help="simulate this scenario instead of the preset (random traffic)")
+    parser.add_argument("--seed", type=int, default=1, help="with --scenario")
+    parser.add_argument("--duration", type=float, default=60.0, help="with --scenario: seconds of simulated walk")
     parser.add_argument("--out", default="out/demo", help="where recordings, logs, sounds and images go")
     parser.add_argument("--speed", type=float, default=1.0, help="replay speed (1 = real time)")
     parser.add_argument("--speakers", action="store_true", help="play speech on the sound device too")
@@ -148,10 +151,22 @@ def main(argv: list[str] | None = None) -> int:
     bus_args = ["--connect", endpoint]
 
     if args.camera == "recording":
-        recording = Path(args.recording) if args.recording else make_recording(
-            out_dir, args.scenario, args.seed, args.duration)
+        if args.recording or args.scenario:
+            recording = Path(args.recording) if args.recording else make_recording(
+                out_dir, args.scenario, args.seed, args.duration)
+            crossroad_extra = ["--detector", "sim"]
+        else:
+            from services.capture.sim.presets import cached_recording, preset
+
+            walk = preset(args.preset)
+            print(f"the simulated walk '{walk.name}' (rendered once per simulator version; a few minutes "
+                  "the first time) ...", flush=True)
+            recording = cached_recording(walk)
+            # the road's settings as the user would give them: the [crossroad] table of a config file
+            road_config = out_dir / "crossroad.toml"
+            road_config.write_text(walk.crossroad_toml())
+            crossroad_extra = ["--config", str(road_config)]
         capture_args = ["capture", "--source", "replay", "--file", str(recording), "--speed", str(args.speed)]
-        crossroad_extra = ["--detector", "sim"]
     else:
         recording = None
         capture_args = ["capture", "--source", "realsense"]

@@ -19,11 +19,8 @@ one can, then CROSSING with a veer warning and ARRIVED at the far kerb.
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
 import queue
-import shutil
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,62 +29,30 @@ import numpy as np
 import pytest
 
 from schemas.messages import Header, Odometry, SimTruth
+from services.capture.sim.presets import cached_recording, preset
 
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
 DEVICE = "wg0"
-SCENARIO, SEED, DURATION_S = "crossing", 1, 29.0
-KMH = 1 / 3.6
-SPEED_KMH = 20.0
-ROAD_WIDTH_M = 7.0
-#: The crossing recording: see the module docstring (and services/crossroad/README.md).
-SIM_PARAMS = {
-    "fps": 10.0, "lanes": 2, "lane_width_m": ROAD_WIDTH_M / 2, "one_way": True, "direction": "from_right",
-    "kerb_distance_m": 3.0, "wait_s": 13.0, "veer_deg": 20.0, "speed_kmh": SPEED_KMH,
-    "side_width": 1920, "side_height": 1080, "side_hfov_deg": 30.0, "side_render_scale": 0.25,
-    "vehicles": [{"class": "car", "lane": 1, "arrive_s": 3.5, "speed_kmh": SPEED_KMH},
-                 {"class": "car", "lane": 0, "arrive_s": 9.0, "speed_kmh": SPEED_KMH}],
-}
-SIDES = "right"
-#: crossroad's settings for this road (as a user would give them) and its decision constants.
+#: The crossing recording (shared with the demo and the compose replay test): see the module
+#: docstring and services/capture/sim/presets.py.
+PRESET = preset("tele-crossing")
+DURATION_S = PRESET.duration_s
+ROAD_WIDTH_M = PRESET.crossroad["road_width_m"]
+#: crossroad's decision constants (its defaults: the user's walking speed, reaction time, margin).
 WALKING_MPS, REACTION_S, MARGIN_M = 0.9, 2.0, 2.0
 CROSSING_S = ROAD_WIDTH_M / WALKING_MPS
-#: The tele side camera's far vehicles sit in the middle band of the image.
-BAND_ENV = {"WAYGUIDE_CROSSROAD_TILE_BAND_TOP": "0.35", "WAYGUIDE_CROSSROAD_TILE_BAND_BOTTOM": "0.65"}
 #: CROSS must come this soon after the gap truly opened: a car that left the side view close by
 #: is held as passing for 2 s + (longest car + 2 margins) / its speed (~3.7 s here), then the road
 #: must stay clear for 1 s; more would waste much of a gap.
 CROSS_LATENCY_MAX_S = 6.0
 
 
-def _sim_source_hash() -> str:
-    h = hashlib.sha256()
-    for p in sorted((REPO / "services" / "capture" / "sim").glob("*.py")):
-        h.update(p.read_bytes())
-    h.update(repr(sorted(SIM_PARAMS.items())).encode())
-    return h.hexdigest()[:12]
-
-
-def crossing_recording(tmp_dir: Path) -> Path:
-    """Rendered once per machine and simulator version (~1 min on 2 cores), then reused."""
-    from services.capture.sim.cli import write_recording
-
-    cache = REPO / ".build" / "recordings"
-    cache.mkdir(parents=True, exist_ok=True)
-    path = cache / f"crossroad-{SCENARIO}-s{SEED}-{int(DURATION_S)}s-{_sim_source_hash()}.mcap"
-    if not path.exists():
-        made = Path(write_recording(SCENARIO, SEED, DURATION_S, tmp_dir, side_cameras=SIDES, device=DEVICE,
-                                    compress=True, **SIM_PARAMS))
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        shutil.copy(made, tmp)
-        tmp.rename(path)
-    return path
-
-
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory) -> Path:
-    return crossing_recording(tmp_path_factory.mktemp("crossing"))
+def recording() -> Path:
+    """Rendered once per machine and simulator version (~1-2 min on 2 cores), then reused."""
+    return cached_recording(PRESET, device=DEVICE)
 
 
 def time_to_zone_s(v: dict) -> float:
@@ -153,7 +118,8 @@ class TruthPlayer:
         return min(self.log, key=lambda r: abs(r[0] - t_s))[1]
 
 
-def test_replayed_crossing_wait_cross_follow_veer_arrive(spawn_service, bus_client, zenoh_port, recording):
+def test_replayed_crossing_wait_cross_follow_veer_arrive(spawn_service, bus_client, zenoh_port, recording,
+                                                          tmp_path):
     from tests.integration.conftest import Collector, wait_for
 
     bus = bus_client(zenoh_port)
@@ -164,9 +130,11 @@ def test_replayed_crossing_wait_cross_follow_veer_arrive(spawn_service, bus_clie
     side_frames = Collector(bus, "camera/right/color")
     left_frames = Collector(bus, "camera/left/color")
     player = TruthPlayer(bus)
-    args = ["--detector", "sim", "--tiling", "--road-width-m", str(ROAD_WIDTH_M), "--lanes", "2",
-            "--speed-limit-kmh", str(SPEED_KMH), "--walking-speed-mps", str(WALKING_MPS), "--one-way"]
-    cr = spawn_service("crossroad", args, zenoh_port, env=BAND_ENV)
+    # the road's settings as a user would give them: the [crossroad] table of a config file
+    config = tmp_path / "wayguide.toml"
+    config.write_text(PRESET.crossroad_toml())
+    args = ["--config", str(config), "--walking-speed-mps", str(WALKING_MPS)]
+    cr = spawn_service("crossroad", args, zenoh_port)
     cr.wait_alive(bus, "crossroad")
     cap = spawn_service("capture", ["--source", "replay", "--file", str(recording), "--start-delay", "0.5"],
                         zenoh_port)
@@ -233,7 +201,7 @@ def test_replayed_crossing_wait_cross_follow_veer_arrive(spawn_service, bus_clie
     assert ids and max(ids.values()) >= 15, (ids, len(right))
     best = max(ids, key=ids.get)
     speeds = [tr.speed_mps for m in right for tr in m.tracks if tr.track_id == best and tr.speed_mps is not None]
-    assert np.median(speeds) == pytest.approx(SPEED_KMH * KMH, rel=0.35), speeds
+    assert np.median(speeds) == pytest.approx(PRESET.params["speed_kmh"] / 3.6, rel=0.35), speeds
 
     # Followed across: progress, a veer warning after the walker turned, far side near the far kerb.
     cross_states = [(t, s) for (t, _, _), s in zip(timeline, seq) if s.decision == "CROSSING"]
