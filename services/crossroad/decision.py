@@ -118,6 +118,10 @@ class DecisionInputs:
     clear_since_s: float | None = None
     #: Vehicles the front camera sees on the crossing itself: (track id, class, distance or None).
     front_near: list[tuple[int, str, float | None]] = field(default_factory=list)
+    #: The last decision given was CROSS. A CROSS the user may be acting on is revoked only by a
+    #: confirmed track (CONFIRM_HITS frames, 0.1-0.3 s): a one-frame false detection must not turn
+    #: "cross now" into "wait" under the user's feet. Before CROSS, tentative tracks do hold it back.
+    cross_given: bool = False
 
 
 @dataclass
@@ -175,6 +179,8 @@ def decide(inp: DecisionInputs, cfg: DecisionConfig) -> Decision:
     for tv in inp.tracks:
         e = tv.estimate
         if not e.approaching:
+            continue
+        if inp.cross_given and not tv.confirmed:
             continue
         if e.time_to_margin_low_s is None:
             return out("WAIT", f"{tv.class_name} from the {side}, measuring its speed",

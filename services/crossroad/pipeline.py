@@ -92,6 +92,7 @@ class CrossroadPipeline:
         self.mode = "deciding"
         self.arrived_at: float | None = None
         self.clear_since: float | None = None
+        self.last_decision = ""
         self.last_decision: str | None = None
         self.wanted_camera = "none"
         self._ranges: dict[str, float] = {}
@@ -225,7 +226,8 @@ class CrossroadPipeline:
             tracks=[v for v in views if v.confirmed or v.estimate.approaching],
             lost=list(self.lost.get(cam, [])), births_last_s=births,
             light=self.light, reliable_range_m=rng, occluded_from_m=occ, occluder_id=occ_id,
-            clear_since_s=(-math.inf if warm else self.clear_since), front_near=list(self.front_near))
+            clear_since_s=(-math.inf if warm else self.clear_since), front_near=list(self.front_near),
+            cross_given=self.last_decision == "CROSS")
 
     def _class_of(self, camera: str, track_id: int | None) -> str | None:
         if track_id is None:
@@ -319,6 +321,7 @@ class CrossroadPipeline:
         if d is not None:
             sight = d.sight_available_m
         m = self.monitor
+        self.last_decision = decision
         return StepOutput(
             decision=decision, reason=reason, road=road, wanted_camera=cam,
             crossing_time_s=self.dcfg.crossing_time_s(), road_width_m=self.dcfg.road_width_m,

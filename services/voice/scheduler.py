@@ -169,7 +169,16 @@ class Scheduler:
         reason = self._cooldown_reason(item, now)
         if reason is not None:
             self.stats.suppressed += 1
-            return [Decision("suppressed", item, reason)]
+            out.append(Decision("suppressed", item, reason))
+            # The new request repeats what the user was just told, and it is newer than anything
+            # still pending under its key: that older request is out of date ("Wait" queued behind
+            # "Cross now", then the decision went back to CROSS) and must not be said after it.
+            older = self.pending.pop(item.key, None)
+            if older is not None:
+                self.stats.dropped += 1
+                out.append(Decision("dropped", older, f"superseded by newer request {item.request_id} of "
+                                                      f"'{item.key}' (itself a repeat, suppressed)"))
+            return out
         older = self.pending.pop(item.key, None)
         if older is not None:
             self.stats.dropped += 1

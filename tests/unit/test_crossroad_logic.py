@@ -170,6 +170,23 @@ def test_cross_only_when_every_vehicle_is_later_than_crossing_time_plus_reaction
     assert decide(inputs(tracks=[stopped]), CFG).decision == "CROSS"
 
 
+def test_a_tentative_track_holds_back_a_cross_but_only_a_confirmed_one_revokes_it():
+    """A one-frame false detection must not flip "cross now" to "wait" under the user's feet; a
+    confirmed vehicle (a few frames later) does."""
+    ct = CFG.crossing_time_s()
+    unmeasured = RangeEstimate(20, 2, None, None, None, None, None, None, True, "towards", "pinhole")
+    tentative = TrackView(3, "car", False, unmeasured)
+    close_tentative = TrackView(4, "car", False, est(ct))  # would reach the margin within the crossing
+    assert decide(inputs(tracks=[tentative]), CFG).decision == "WAIT"  # before CROSS: it holds it back
+    assert decide(inputs(tracks=[close_tentative]), CFG).decision == "WAIT"
+    assert decide(inputs(tracks=[tentative, close_tentative], cross_given=True), CFG).decision == "CROSS"
+    confirmed = TrackView(5, "car", True, est(ct))
+    d = decide(inputs(tracks=[tentative, confirmed], cross_given=True), CFG)
+    assert d.decision == "WAIT" and d.blocking_track_id == 5
+    confirmed_unmeasured = TrackView(6, "car", True, unmeasured)
+    assert decide(inputs(tracks=[confirmed_unmeasured], cross_given=True), CFG).decision == "WAIT"
+
+
 @pytest.mark.parametrize("kw,word", [
     (dict(detector_ok=False, detector_error="onnx failed"), "detector"),
     (dict(side_last_frame_s=9.0), "stale"),

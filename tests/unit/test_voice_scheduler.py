@@ -169,3 +169,20 @@ def test_bad_parameters():
         Scheduler(max_pending=0)
     with pytest.raises(ValueError):
         Scheduler(preempt_from="panic")
+
+
+def test_a_suppressed_repeat_still_supersedes_the_older_request_pending_under_its_key(clock):
+    """"Cross now" playing, "Wait" queued behind it, then the decision is CROSS again: the repeat
+    is suppressed and the stale "Wait" must not be said after "Cross now"."""
+    s = Scheduler(clock=clock)
+    s.submit(item("cross1", "high", key="decision", text="Cross now.", clock=clock))
+    playing, _ = s.next()
+    s.start(playing)
+    clock.t += 0.5
+    assert outcomes(s.submit(item("wait", "high", key="decision", text="Wait. Car.", clock=clock))) == [
+        ("queued", "wait")]
+    clock.t += 0.5
+    d = s.submit(item("cross2", "high", key="decision", text="Cross now.", clock=clock))
+    assert outcomes(d) == [("suppressed", "cross2"), ("dropped", "wait")]
+    s.finish(playing)
+    assert len(s) == 0
