@@ -1,7 +1,7 @@
 """The simulated walk the compose replay tests play, made once per simulator version.
 
-Rendering it takes minutes on 2 cores, and again whenever ``services/capture/sim`` changes (the
-file is named by a hash of those sources and cached in :data:`CACHE_DIR`).
+Rendering it takes a minute or two on 2 cores, and again whenever ``services/capture/sim`` changes
+(the file is named by a hash of those sources and cached in :data:`CACHE_DIR`).
 So the compose session starts it in a subprocess *before* the image build (:func:`start_render`,
 from the ``image`` fixture) and the ``walk`` fixture waits for it (:func:`ensure_walk`): the image
 build (I/O and network bound: debootstrap, wheels, layer export) and the render (CPU bound) overlap.
@@ -11,57 +11,40 @@ build (I/O and network bound: debootstrap, wheels, layer export) and the render 
 
 from __future__ import annotations
 
-import hashlib
-import os
-import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
+from services.capture.sim.presets import cached_recording, default_cache_dir, preset
+
 REPO = Path(__file__).resolve().parents[2]
 DEVICE = "wg0"
-SCENARIO, SEED, WALK_S = "crossing", 7, 24.0
-#: One lane and a 4 s wait keep the walk short (kerb ~9 s, crossing ~13-19 s): the simulator
-#: renders ~15 frames/s on these machines, so the recording is made once per simulator version.
-#: Frames JPEG/PNG compressed, as capture sends them across the link.
-SIM_PARAMS = {"lanes": 1, "wait_s": 4.0}
-#: The cache: outside the work tree, so a fresh clone (CI) on a machine that rendered this simulator
-#: version before reuses it. Keyed by the simulator's sources, so a stale file is never used; the
-#: tests work the same with an empty cache (they render). WAYGUIDE_CACHE_DIR moves it.
-CACHE_DIR = Path(os.environ.get("WAYGUIDE_CACHE_DIR") or Path.home() / ".cache" / "wayguide") / "recordings"
-#: The longest a render may take (measured ~4-6 min on 2 busy cores; generous for a slow CI).
+#: The walk: the simulator's tele-crossing preset (services/capture/sim/presets.py), the same the
+#: demo and tests/integration/test_crossroad_sim_replay.py play: a kerb 3 m ahead, a wait while a
+#: car comes on a one-way road, the crossing with a veer, the far kerb. 10 frames/s, frames
+#: JPEG/PNG compressed as capture sends them across the link.
+PRESET_NAME = "tele-crossing"
+#: The cache (outside the work tree, keyed by the simulator's sources: a stale file is never used,
+#: and the tests work the same with an empty cache: they render). WAYGUIDE_CACHE_DIR moves it.
+CACHE_DIR = default_cache_dir()
+#: The longest a render may take (measured ~1.5 min on 2 busy cores; generous for a slow CI).
 RENDER_TIMEOUT_S = 1200
 
 
-def _sim_source_hash() -> str:
-    h = hashlib.sha256()
-    for p in sorted((REPO / "services" / "capture" / "sim").glob("*.py")):
-        h.update(p.read_bytes())
-    return h.hexdigest()[:12]
+def walk_preset():
+    return preset(PRESET_NAME)
 
 
 def walk_path() -> Path:
     """Where the walk of the current simulator sources is (or will be) cached."""
-    params = "-".join(f"{k}{v}" for k, v in sorted(SIM_PARAMS.items()))
-    return CACHE_DIR / f"{SCENARIO}-s{SEED}-{int(WALK_S)}s-{params}-{_sim_source_hash()}.mcap"
+    return CACHE_DIR / walk_preset().file_name()
 
 
 def render_walk(path: Path) -> Path:
-    """Render the walk into ``path`` (atomically: a reader never sees a half-written file)."""
-    from services.capture.sim.cli import write_recording
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="wg-walk-") as tmp:
-        made = Path(write_recording(SCENARIO, SEED, WALK_S, tmp, side_cameras=True, device=DEVICE,
-                                    compress=True, **SIM_PARAMS))
-        part = path.with_suffix(f".tmp{os.getpid()}")
-        shutil.copy(made, part)
-        part.rename(path)
-    for old in path.parent.glob(f"{SCENARIO}-s{SEED}-*.mcap"):  # recordings of older simulators
-        if old != path:
-            old.unlink(missing_ok=True)
+    """Render the walk into the cache (atomically: a reader never sees a half-written file)."""
+    made = cached_recording(walk_preset(), path.parent, device=DEVICE)
+    assert made == path, f"rendered {made}, expected {path}"
     return path
 
 

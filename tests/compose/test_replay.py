@@ -1,7 +1,7 @@
 """The whole stack on a replayed walk to a crossing, then faults.
 
 The recording is the simulator's walk to a kerb, a wait for a gap in the traffic and the crossing
-(``services.capture.sim.cli.write_recording("crossing", ...)``), with its ground truth on
+(the ``tele-crossing`` preset of ``services/capture/sim/presets.py``), with its ground truth on
 ``sim/truth`` (events ``at_kerb``, ``crossing_start``, ``far_kerb``; ``distance_walked_m``). The
 feeder (``wayguide capture --source replay``) plays it into the headset; an observer on the
 headset records what voice says (``voice/event``) and what decided it. Each test plays its own
@@ -14,6 +14,7 @@ all but the corrupt-input test.
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections import Counter
@@ -25,7 +26,7 @@ import pytest
 
 from tests.compose.conftest import (BELTPACK_SERVICES, DEVICE, HEADSET_SERVICES, REPO, observed, require_services,
                                     wait_exit)
-from tests.compose.recordings import ensure_walk
+from tests.compose.recordings import ensure_walk, walk_preset
 
 pytestmark = pytest.mark.compose
 
@@ -41,9 +42,14 @@ RESUME_WITHIN_S = 60.0
 HEARTBEAT_GAP_S = 2.0
 #: Distance walked: odometry vs ground truth, relative tolerance plus an absolute floor.
 DISTANCE_REL_TOL, DISTANCE_ABS_TOL_M = 0.15, 0.5
-#: The crossing assistant may speak a little before the walker's "at_kerb" event (it sees the road
-#: from a few metres before the kerb).
-KERB_SLACK_S = 5.0
+#: crossroad's defaults (the user's walking speed, reaction margin, safety margin) and the preset's
+#: road width: a vehicle that can reach the margin within the crossing time closes the road.
+WALKING_MPS, REACTION_S, SAFETY_MARGIN_M = 0.9, 2.0, 2.0
+UNSAFE_WITHIN_S = walk_preset().crossroad["road_width_m"] / WALKING_MPS + REACTION_S
+#: CROSS after the gap truly opened, at most this late: crossroad holds a car that left the side
+#: view close by as passing for ~3.7 s and wants the road clear for 1 s (the integration test
+#: allows 6 s); 2 s more for the two hosts' queues on 2 busy cores.
+CROSS_LATENCY_MAX_S = 8.0
 #: What an "offline" announcement says (voice's phrases: service_stopped, service_missing).
 OFFLINE_WORDS = ("stopped", "offline", "not running")
 OBSERVED_TOPICS = ["voice/event", "crossroad/state", "odometry/pose", "obstacles/hazards", "sim/truth",
@@ -153,6 +159,11 @@ def services(stack, request):
     try:
         w = request.getfixturevalue("walk")
         stack.extra_env["WG_CAMERA_HEIGHT_M"] = f"{w.camera_height_m:.3f}"
+        # The road's settings, as the user would give them for this crossing: the mounted config file.
+        config = stack.recordings / "wayguide.toml"
+        config.write_text(walk_preset().crossroad_toml())
+        config.chmod(0o644)
+        stack.extra_env["WG_CONFIG_FILE"] = str(config)
     except pytest.skip.Exception:
         pass  # no simulator: the bad-frames test needs no height
     t0 = time.monotonic()
@@ -235,7 +246,7 @@ def finish(stack, obs, feeder, walk: Walk, tail_s: float = 3.0) -> list[dict]:
 
 
 def test_walk_to_a_crossing(services, walk):
-    """Obstacle warnings, the distance walked, and at the kerb: why the user cannot cross, never CROSS."""
+    """Obstacle warnings, the distance walked, WAIT while the car comes, then CROSS once the gap is safe."""
     stack = services
     obs, feeder, _ = play(stack, walk, "walk.mcap")
     lines = finish(stack, obs, feeder, walk)
@@ -262,18 +273,41 @@ def test_walk_to_a_crossing(services, walk):
         f"the headset bus dropped {walk.counts['sim/truth'] - truth} of {walk.counts['sim/truth']} sim/truth "
         f"messages between two local processes (zenoh's default congestion control drops under load)")
 
-    # waits on crossroad + voice. The simulator's side cameras are the paper's 640x480 ~60 degree
-    # webcams; YOLOX-Nano's measured reliable range on them (services/crossroad/models/
-    # detector_profile.json: ~7 m for a car) is far below the sight distance any road needs
-    # (speed limit x crossing time), so the right answer at this kerb is "cannot judge" (or WAIT
-    # while a car passes), never CROSS. WAIT-then-CROSS at the right moment, with a camera that sees
-    # far enough, is tested over Zenoh in tests/integration/test_crossroad_replay.py.
-    # crossroad's requests carry the decision as their category (services/crossroad/speech.py).
+    # waits on crossroad + voice: WAIT while the car comes, then CROSS once the gap is safe (times
+    # against the truth's vehicles, as the headset received them). crossroad's requests carry the
+    # decision as their category (services/crossroad/speech.py).
+    unsafe = [t for t, tz in vehicle_timeline(lines) if tz < UNSAFE_WITHIN_S]
+    assert unsafe, "the walk must have a car that closes the road for a while"
+    gap_open = unsafe[-1]
     crosses = said(lines, category="cross")
-    assert not crosses, f"CROSS said although these cameras cannot see far enough to judge the road: {crosses}"
-    told = said(lines, category="wait") + said(lines, category="unknown")
-    assert [t for t, _ in told if t >= events["at_kerb"] - KERB_SLACK_S], (
-        "at the kerb the crossing assistant must tell the user they cannot cross yet, and why")
+    waits = said(lines, category="wait")
+    story = f"wait {waits}, cross {crosses}, gap open at {gap_open:.1f}, events {events}"
+    assert [t for t, _ in waits if t <= gap_open], f"WAIT must be said while the car comes: {story}"
+    early = [(t, txt) for t, txt in crosses if t < gap_open]
+    assert not early, f"CROSS said while a vehicle could reach the margin within the crossing time: {story}"
+    assert crosses, f"CROSS must be said once the gap is open: {story}"
+    assert crosses[0][0] - gap_open <= CROSS_LATENCY_MAX_S, f"CROSS late: {story}"
+    assert waits[0][0] < crosses[0][0], f"WAIT then CROSS: {story}"
+
+
+def vehicle_timeline(lines: list[dict]) -> list[tuple[float, float]]:
+    """(time, seconds until the first vehicle is within the safety margin of the crossing line) per
+    sim/truth message (0 while one is in it, inf when none comes)."""
+    out = []
+    for d in lines:
+        if d.get("key", "").endswith("/sim/truth"):
+            tz = min((time_to_zone_s(v) for v in d["msg"].get("vehicles", [])), default=math.inf)
+            out.append((d["t_ns"] / 1e9, tz))
+    return out
+
+
+def time_to_zone_s(v: dict) -> float:
+    ahead, speed, length = float(v["distance_along_road_m"]), float(v["speed_mps"]), float(v["length_m"])
+    if -(length + SAFETY_MARGIN_M) <= ahead <= SAFETY_MARGIN_M:
+        return 0.0
+    if ahead > SAFETY_MARGIN_M and speed > 0:
+        return (ahead - SAFETY_MARGIN_M) / speed
+    return math.inf
 
 
 def test_link_cut_mid_walk(services, walk):
