@@ -184,15 +184,18 @@ CLEAR_VIEW_NEAR_M = 1.2
 #: Uncalibrated, any measured height is better than the assumed one: the first floor in view may
 #: be this far (walking, the head looks 5-25 deg down: the floor starts 1.1-2.1 m ahead).
 ADOPT_NEAR_M = 2.5
-#: Uncalibrated: adopt the median of this many clear-view heights (about 3 s at 30 fps) once they
-#: agree within ADOPT_SPREAD_M (the user never did the looking-down step).
-ADOPT_FITS = 90
+#: Uncalibrated: adopt the median of the clear-view heights of the last ADOPT_SPAN_S (several
+#: strides: the head bob averages out) once there are at least MIN_FITS of them spanning most of
+#: it (VIEW_SPAN_SHARE) and they agree within ADOPT_SPREAD_M (the user never did the looking-down
+#: step). In seconds, not frames: the same at 30 fps (~90 fits) and at 10 fps (~30).
+ADOPT_SPAN_S = 3.0
+MIN_FITS = 20
+VIEW_SPAN_SHARE = 0.9
 ADOPT_SPREAD_M = 0.03
-#: Calibrated: the measured floor disagrees with the stored height when the median of the last
-#: DISAGREE_FITS clear-view heights is more than DISAGREE_M off (twice the head bob) with a
-#: spread under ADOPT_SPREAD_M: said at once; after REPLACE_SPAN_S of such views (several
+#: Calibrated: the measured floor disagrees with the stored height when the median of the
+#: clear-view heights of the last ADOPT_SPAN_S is more than DISAGREE_M off (twice the head bob)
+#: with a spread under ADOPT_SPREAD_M: said at once; after REPLACE_SPAN_S of such views (several
 #: separate looks, not one long stare at a lower road) the stored height is replaced.
-DISAGREE_FITS = 90
 DISAGREE_M = 0.06
 REPLACE_SPAN_S = 20.0
 
@@ -207,7 +210,7 @@ class CalibrationEvent:
 class OnlineCalibration:
     """Pure state machine: per-frame detector results in, the camera height and events out.
 
-    - no stored height: "uncalibrated" until ADOPT_FITS clear views agree ("adopted");
+    - no stored height: "uncalibrated" until ADOPT_SPAN_S of clear views agree ("adopted");
     - stored height: nudged by :func:`refresh` from clear views that agree ("refreshed", save now
       and then); clear views that consistently disagree are said ("disagrees", once per episode)
       and after REPLACE_SPAN_S of them the measured height replaces the stored one ("replaced").
@@ -232,12 +235,12 @@ class OnlineCalibration:
             return None
         h = float(res.measured_height_m)
         self._views.append((stamp_s, h))
-        keep = ADOPT_FITS if not self.calibrated else DISAGREE_FITS
-        del self._views[:-keep]
+        while self._views and self._views[0][0] < stamp_s - ADOPT_SPAN_S:
+            self._views.pop(0)
         if not self.calibrated:
             return self._adopt()
         hs = np.array([v[1] for v in self._views])
-        if len(hs) >= DISAGREE_FITS and float(np.percentile(hs, 90) - np.percentile(hs, 10)) <= 2 * ADOPT_SPREAD_M:
+        if self._enough_views() and float(np.percentile(hs, 90) - np.percentile(hs, 10)) <= 2 * ADOPT_SPREAD_M:
             med = float(np.median(hs))
             if abs(med - self.height_m) > DISAGREE_M:
                 if self._disagree_since_s is None:
@@ -262,8 +265,12 @@ class OnlineCalibration:
                 return CalibrationEvent("refreshed", new, "")
         return None
 
+    def _enough_views(self) -> bool:
+        return (len(self._views) >= MIN_FITS
+                and self._views[-1][0] - self._views[0][0] >= VIEW_SPAN_SHARE * ADOPT_SPAN_S)
+
     def _adopt(self) -> CalibrationEvent | None:
-        if len(self._views) < ADOPT_FITS:
+        if not self._enough_views():
             return None
         hs = np.array([v[1] for v in self._views])
         if float(hs.max() - hs.min()) > 2 * ADOPT_SPREAD_M or float(hs.std()) > ADOPT_SPREAD_M:

@@ -87,12 +87,18 @@ class _Res:
 
 def test_online_calibration_adopts_refreshes_and_says_a_stale_height():
     oc = cal.OnlineCalibration(None, 1.75)
-    events = [oc.update(_Res(1.55 + 0.005 * np.sin(k)), k / 30) for k in range(cal.ADOPT_FITS)]
-    assert events[-1].kind == "adopted" and oc.calibrated and oc.height_m == pytest.approx(1.55, abs=0.01)
+    events = [oc.update(_Res(1.55 + 0.005 * np.sin(k)), k / 30) for k in range(int(cal.ADOPT_SPAN_S * 30) + 1)]
+    adopted = [k for k, e in enumerate(events) if e is not None and e.kind == "adopted"]
+    # once, after most of ADOPT_SPAN_S of clear views (in seconds: the same at any frame rate)
+    assert len(adopted) == 1 and adopted[0] / 30 >= cal.VIEW_SPAN_SHARE * cal.ADOPT_SPAN_S
+    assert oc.calibrated and oc.height_m == pytest.approx(1.55, abs=0.01)
+    oc10 = cal.OnlineCalibration(None, 1.75)  # 10 fps: adopted after the same time
+    at = [k for k in range(40) if (e := oc10.update(_Res(1.55), k / 10)) is not None and e.kind == "adopted"]
+    assert at and at[0] / 10 == pytest.approx(adopted[0] / 30, abs=0.15)
     # Another user (15 cm shorter) with this stored height: said once, then replaced after
     # REPLACE_SPAN_S of consistently disagreeing clear views of the floor.
     oc = cal.OnlineCalibration(1.62, 1.75)
-    kinds = [e.kind for k in range(int(cal.REPLACE_SPAN_S * 30) + 2 * cal.DISAGREE_FITS)
+    kinds = [e.kind for k in range(int(cal.REPLACE_SPAN_S * 30) + 2 * int(cal.ADOPT_SPAN_S * 30))
              if (e := oc.update(_Res(1.47), k / 30)) is not None]
     assert kinds[0] == "disagrees" and kinds.count("disagrees") == 1 and "replaced" in kinds
     assert oc.height_m == pytest.approx(1.47, abs=0.005)
@@ -120,7 +126,7 @@ def test_offline_eval_calibrates_like_the_node():
 
     a = accel_at_rest(T)
     statuses = []
-    for k in range(cal.ADOPT_FITS + 5):
+    for k in range(int(cal.ADOPT_SPAN_S * 30) + 5):
         stamp = 1_000_000_000 + k * 33_333_333
         runner.att.update([stamp], [a], [[0.0, 0.0, 0.0]])
         statuses.append(runner.frame(depth, stamp, None).status)

@@ -113,7 +113,9 @@ def test_calibrate_stores_the_height(tmp_path):
 
 
 def test_uncalibrated_user_gets_a_height_from_walking_fits(tmp_path):
-    from services.obstacles.calibration import ADOPT_FITS as WALKING_CALIBRATION_FITS
+    from services.obstacles.calibration import ADOPT_SPAN_S
+
+    WALKING_CALIBRATION_FITS = int(ADOPT_SPAN_S * 30)  # frames at 30 fps
 
     net = FakeNetwork()
     bus, feeder = FakeBus("wg0", net), FakeBus("wg0", net)
@@ -152,7 +154,7 @@ def test_stale_stored_calibration_is_said_not_kept_silently(tmp_path, caplog):
     T = camera_pose(0, 0, 1.50, 0, 45, 1)
     depth = render_depth(Scene(), T)
     with caplog.at_level("WARNING"):
-        for k in range(cal.DISAGREE_FITS + 2):
+        for k in range(int(cal.ADOPT_SPAN_S * 30) + 2):
             feed(node, feeder, depth, T, k, info=(k == 0))
     assert all(m.hazards == [] for m in got)
     assert all("calibrated height" in m.detail and "measured floor" in m.detail for m in got)
