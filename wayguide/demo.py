@@ -166,7 +166,9 @@ def main(argv: list[str] | None = None) -> int:
             road_config = out_dir / "crossroad.toml"
             road_config.write_text(walk.crossroad_toml())
             crossroad_extra = ["--config", str(road_config)]
-        capture_args = ["capture", "--source", "replay", "--file", str(recording), "--speed", str(args.speed)]
+        # restamped: the walk plays as if the camera saw it now (voice drops warnings of old frames)
+        capture_args = ["capture", "--source", "replay", "--file", str(recording), "--speed", str(args.speed),
+                        "--restamp"]
     else:
         recording = None
         capture_args = ["capture", "--source", "realsense"]
@@ -220,6 +222,8 @@ def main(argv: list[str] | None = None) -> int:
         bus.close()
 
     summary = {"recording": str(recording) if recording else None, "spoken": [e["text"] for e in printer.events if e["event"] == "started"],
+               "not_spoken": [f"{e['event']}: {e['text']} ({e.get('reason', '')})" for e in printer.events
+                              if e["event"] in ("expired", "dropped", "suppressed")],
                "decisions": printer.decisions}
     if printer.last_pose is not None:
         summary["distance_walked_m"] = round(printer.last_pose.distance_m, 2)

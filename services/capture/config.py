@@ -19,6 +19,10 @@ class CaptureConfig:
     #: Playback speed of files when real time (1 = as recorded, 2 = twice as fast, 0 = as fast as possible).
     speed: float = 1.0
     loop: bool = False
+    #: Replay: move every time stamp so the recording plays as if captured now (what services
+    #: with freshness checks need: voice drops a warning whose frame is older than its ttl).
+    #: Off (the default): payloads go out byte for byte, with their recorded stamps.
+    restamp: bool = False
     #: Stay up (heartbeat, state, control) after the end of a file instead of exiting.
     hold: bool = False
     #: Side webcams: device index, /dev/videoN or a video file; "" = none.

@@ -399,16 +399,19 @@ class CaptureService:
         return "stopped"
 
     def run_replay(self, replay_source, speed: float) -> str:
-        """Forward recorded payloads byte for byte, side cameras only while enabled."""
+        """Forward recorded payloads byte for byte (or restamped to now), side cameras only while enabled."""
+        from services.capture.recording import first_stamp_ns, restamp_payload
+
         t0_log = None
         t0_wall = time.monotonic()
         front_frames = 0
         last_loop = 0
+        stamp_map = None  # restamp: recorded stamp -> now, at the replay's speed
         for item in replay_source.items():
             if self.stop.is_set():
                 return "stopped"
             if replay_source.loops != last_loop:
-                last_loop, t0_log = replay_source.loops, None
+                last_loop, t0_log, stamp_map = replay_source.loops, None, None
             self.apply_controls()
             if speed > 0:
                 if t0_log is None:
@@ -421,7 +424,16 @@ class CaptureService:
                 self.side_available.setdefault(cam, "replay")
                 self.count("replay_skipped")
                 continue
-            self.bus.put_raw(item.key, item.payload)
+            payload = item.payload
+            if self.cfg.restamp:
+                if stamp_map is None:
+                    first = first_stamp_ns(payload)
+                    if first is not None:
+                        now_ns, rate = time.time_ns(), (speed if speed > 0 else 1.0)
+                        stamp_map = lambda s, f=first, n=now_ns, r=rate: n + int((s - f) / r)  # noqa: E731
+                if stamp_map is not None:
+                    payload = restamp_payload(payload, stamp_map)
+            self.bus.put_raw(item.key, payload)
             self.count("replayed")
             if cam is not None:
                 if item.suffix.endswith("/color"):
@@ -560,6 +572,8 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--speed", type=float,
                        help="playback speed of files (1 = recorded rate, 0 = as fast as possible)")
         p.add_argument("--loop", action=argparse.BooleanOptionalAction, default=None, help="repeat the file")
+        p.add_argument("--restamp", action=argparse.BooleanOptionalAction, default=None,
+                       help="replay: stamps moved to now (as if captured live) instead of byte for byte")
         p.add_argument("--hold", action=argparse.BooleanOptionalAction, default=None,
                        help="stay up after the end of the file (heartbeat, state, control)")
         p.add_argument("--left", help="left webcam: index, /dev/videoN or a video file")
@@ -577,7 +591,7 @@ def main(argv: list[str] | None = None) -> int:
         add_bus_arguments(p)
         args = p.parse_args(argv)
         setup_logging()
-        names = ("source", "file", "realtime", "speed", "loop", "hold", "left", "right", "serial", "imu", "scenario",
+        names = ("source", "file", "realtime", "speed", "loop", "restamp", "hold", "left", "right", "serial", "imu", "scenario",
                  "seed", "duration_s", "max_frames", "start_delay_s", "sim_params")
         cfg = load_section(CaptureConfig, "capture", config_path(args.config), {n: getattr(args, n) for n in names})
         bus_cfg = bus_config_from_args(args)

@@ -16,6 +16,8 @@ import logging
 import os
 import threading
 import time
+
+import msgpack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -139,6 +141,47 @@ def read_metadata(path: str | os.PathLike) -> dict[str, str]:
         except Exception as exc:  # damaged file: metadata is optional
             log.warning("recording %s: metadata unreadable (%s)", path, exc)
     return out
+
+
+#: Fields that carry a time stamp in our messages (headers, sim truth; IMU batches' lists).
+STAMP_FIELDS = ("stamp_ns", "true_stamp_ns")
+STAMP_LIST_FIELDS = ("stamps_ns",)
+
+
+def first_stamp_ns(payload: bytes) -> int | None:
+    """The header stamp of a message payload, or None (not msgpack, or no header)."""
+    try:
+        body = msgpack.unpackb(payload, raw=False)
+    except Exception:  # noqa: BLE001 - a corrupt payload simply has no stamp; it is replayed as is
+        return None
+    stamp = (body.get("header") or {}).get("stamp_ns") if isinstance(body, dict) else None
+    return stamp if isinstance(stamp, int) else None
+
+
+def _shift_stamps(value, map_ns: Callable[[int], int]):
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if k in STAMP_FIELDS and isinstance(v, int):
+                out[k] = map_ns(v)
+            elif k in STAMP_LIST_FIELDS and isinstance(v, list):
+                out[k] = [map_ns(x) if isinstance(x, int) else x for x in v]
+            else:
+                out[k] = _shift_stamps(v, map_ns)
+        return out
+    if isinstance(value, list):
+        return [_shift_stamps(v, map_ns) for v in value]
+    return value
+
+
+def restamp_payload(payload: bytes, map_ns: Callable[[int], int]) -> bytes:
+    """The payload with every time stamp mapped by ``map_ns``; a payload that is not msgpack (a
+    corrupt frame) is returned as it is, for the services to reject as they would live."""
+    try:
+        body = msgpack.unpackb(payload, raw=False)
+    except Exception:  # noqa: BLE001 - see the docstring: forwarded unchanged, counted downstream
+        return payload
+    return msgpack.packb(_shift_stamps(body, map_ns), use_bin_type=True)
 
 
 def replay(

@@ -198,6 +198,11 @@ class Scheduler:
         if playing is not None and item.rank <= RANK[self.preempt_from] and item.rank < playing.rank:
             self.stats.preemptions += 1
             out.append(Decision("preempt", item, f"{item.priority} cuts off {playing.priority}", victim=playing))
+        elif self._supersedes_playing(item):
+            # What is playing is out of date: "Cross now" must not wait (and expire) behind the
+            # "Wait ..." it replaces. It passed the cooldown, so it says something different.
+            self.stats.preemptions += 1
+            out.append(Decision("preempt", item, f"newer '{item.key}' replaces the one playing", victim=playing))
         else:
             out.append(Decision("queued", item))
         return out
@@ -247,7 +252,13 @@ class Scheduler:
 
     def should_preempt(self, item: Item) -> bool:
         playing = self.playing
-        return playing is not None and item.rank <= RANK[self.preempt_from] and item.rank < playing.rank
+        return (playing is not None and item.rank <= RANK[self.preempt_from] and item.rank < playing.rank) \
+            or self._supersedes_playing(item)
+
+    def _supersedes_playing(self, item: Item) -> bool:
+        """A newer request of the key being said, at least as urgent (a changed decision)."""
+        playing = self.playing
+        return playing is not None and playing.key == item.key and item.rank <= playing.rank
 
     def forget(self, key: str) -> None:
         """Clear a key's cooldown (the node does it when a watched service changes state)."""

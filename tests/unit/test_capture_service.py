@@ -252,3 +252,29 @@ def test_a_stuck_device_is_reopened_not_spun_on(monkeypatch):
     assert svc.run_source(r) == "end"
     assert Stuck.opens == 2
     assert len(wire.msgs("front/color")) == 1
+
+
+def test_replay_restamp_moves_every_stamp_to_now_and_keeps_the_spacing(tmp_path):
+    import time
+
+    from services.capture.recording import restamp_payload
+
+    rec = write_rec(tmp_path / "r.mcap", 4)
+    src_stamps = []
+    for cfg_restamp in (False, True):
+        svc, bus, wire, _ = make_service(CaptureConfig(source="replay", file=str(rec), restamp=cfg_restamp))
+        svc.start()
+        src = ReplaySource(rec, "wg0")
+        src.open()
+        t0 = time.time_ns()
+        assert svc.run_replay(src, speed=0) == "end"
+        stamps = [m.header.stamp_ns for m in wire.msgs("front/color")]
+        if not cfg_restamp:
+            src_stamps = stamps
+            assert stamps[0] < t0 - 10**9  # recorded long ago
+        else:
+            assert len(stamps) == len(src_stamps) == 4
+            assert t0 <= stamps[0] <= time.time_ns()  # as if captured now
+            assert [b - a for a, b in zip(stamps, stamps[1:])] == [b - a for a, b in zip(src_stamps, src_stamps[1:])]
+    # a payload that is not msgpack (a corrupt frame) is forwarded unchanged
+    assert restamp_payload(b"\x00garbage", lambda s: s + 1) == b"\x00garbage"

@@ -118,7 +118,9 @@ def test_same_key_while_playing_is_suppressed(clock):
     s.submit(item("a", key="k", text="Same.", clock=clock))
     s.start(s.next()[0])
     assert outcomes(s.submit(item("b", key="k", text="Same.", clock=clock)))[0][0] == "suppressed"
-    assert outcomes(s.submit(item("c", key="k", text="Different.", clock=clock)))[0][0] == "queued"
+    # a changed message of the key being said replaces it at once (it is out of date)
+    d = s.submit(item("c", key="k", text="Different.", clock=clock))
+    assert outcomes(d) == [("preempt", "c")] and d[0].victim.request_id == "a"
 
 
 def test_interrupted_does_not_count_as_said(clock):
@@ -171,18 +173,37 @@ def test_bad_parameters():
         Scheduler(preempt_from="panic")
 
 
+def test_a_changed_decision_cuts_off_the_one_being_said():
+    """"Wait" while "Cross now" is playing cuts it off (and "Cross now" after a "Wait" sentence
+    does not queue behind it until its short ttl runs out)."""
+    clock = Clock()
+    s = Scheduler(clock=clock)
+    s.submit(item("cross", "high", key="decision", text="Cross now.", ttl=1.5, clock=clock))
+    s.start(s.next()[0])
+    d = s.submit(item("wait", "high", key="decision", text="Wait. Car from the right.", clock=clock))
+    assert outcomes(d) == [("preempt", "wait")] and d[0].victim.request_id == "cross"
+    # a less urgent message of the same key does not cut off a more urgent one
+    s2 = Scheduler(clock=clock)
+    s2.submit(item("u", "urgent", key="k", text="Go back!", clock=clock))
+    s2.start(s2.next()[0])
+    assert outcomes(s2.submit(item("h", "high", key="k", text="Wait.", clock=clock))) == [("queued", "h")]
+
+
 def test_a_suppressed_repeat_still_supersedes_the_older_request_pending_under_its_key(clock):
-    """"Cross now" playing, "Wait" queued behind it, then the decision is CROSS again: the repeat
-    is suppressed and the stale "Wait" must not be said after "Cross now"."""
+    """"Cross now" said, then "Wait" queued behind an urgent warning, then the decision is CROSS
+    again within the cooldown: the repeat is suppressed and the stale "Wait" must not be said."""
     s = Scheduler(clock=clock)
     s.submit(item("cross1", "high", key="decision", text="Cross now.", clock=clock))
-    playing, _ = s.next()
-    s.start(playing)
+    cross1, _ = s.next()
+    s.start(cross1)
+    s.finish(cross1)
+    s.submit(item("stop", "urgent", key="obstacle", text="Stop!", clock=clock))
+    stop, _ = s.next()
+    s.start(stop)
     clock.t += 0.5
     assert outcomes(s.submit(item("wait", "high", key="decision", text="Wait. Car.", clock=clock))) == [
         ("queued", "wait")]
     clock.t += 0.5
     d = s.submit(item("cross2", "high", key="decision", text="Cross now.", clock=clock))
     assert outcomes(d) == [("suppressed", "cross2"), ("dropped", "wait")]
-    s.finish(playing)
     assert len(s) == 0
