@@ -26,6 +26,7 @@ import pytest
 
 from tests.compose.conftest import (BELTPACK_SERVICES, DEVICE, HEADSET_SERVICES, REPO, observed, require_services,
                                     wait_exit)
+from services.capture.sim.presets import time_to_zone_s
 from tests.compose.recordings import ensure_walk, walk_preset
 
 pytestmark = pytest.mark.compose
@@ -54,7 +55,6 @@ CROSS_LATENCY_MAX_S = 8.0
 OFFLINE_WORDS = ("stopped", "offline", "not running")
 OBSERVED_TOPICS = ["voice/event", "crossroad/state", "odometry/pose", "obstacles/hazards", "sim/truth",
                    "capture/health", "odometry/health", "obstacles/health", "crossroad/health", "voice/health"]
-STAMP_FIELDS = ("stamp_ns", "true_stamp_ns")
 #: Time to restamp a recording and start the observer, and capture's start-up before its
 #: start delay begins (measured ~8 s and ~1.5 s on 2 busy cores; see play()).
 PLAY_PREP_S, CAPTURE_STARTUP_S = 20.0, 1.5
@@ -97,42 +97,22 @@ def walk(walk_render) -> Walk:
     return Walk(path, counts, (last - first) / 1e9, height)
 
 
-def _shift(value, offset_ns: int):
-    if isinstance(value, dict):
-        out = {}
-        for k, v in value.items():
-            if k in STAMP_FIELDS and isinstance(v, int):
-                out[k] = v + offset_ns
-            elif k == "stamps_ns" and isinstance(v, list):
-                out[k] = [x + offset_ns for x in v]
-            else:
-                out[k] = _shift(v, offset_ns)
-        return out
-    if isinstance(value, list):
-        return [_shift(v, offset_ns) for v in value]
-    return value
-
-
 def restamped(src: Path, dst: Path, start_at_s: float, corrupt_every: int = 0, truncate_at: float = 0.0) -> Path:
     """A copy of ``src`` whose first header stamp is ``start_at_s`` (time.time()); optionally every
     Nth frame corrupt, optionally cut at a fraction of its size (truncated by a power loss)."""
-    from services.capture.recording import RecordingWriter, read_recording
+    from services.capture.recording import RecordingWriter, first_stamp_ns, read_recording, restamp_payload
 
     offset = None
     n = 0
     with RecordingWriter(dst, {"source": src.name, "restamped": "true"}) as w:
         for rec in read_recording(src):
             payload = rec.payload
-            try:
-                body = msgpack.unpackb(payload, raw=False)
-                if offset is None:  # the first header stamp goes to now + lead
-                    stamp = (body.get("header") or {}).get("stamp_ns") if isinstance(body, dict) else None
-                    if isinstance(stamp, int):
-                        offset = int(start_at_s * 1e9) - stamp
-                if offset is not None:
-                    payload = msgpack.packb(_shift(body, offset), use_bin_type=True)
-            except Exception as exc:  # keep a payload we can not parse as it is; it is test input
-                print(f"restamp: {rec.key}: left as is ({exc})")
+            if offset is None:  # the first header stamp goes to now + lead
+                stamp = first_stamp_ns(payload)
+                if stamp is not None:
+                    offset = int(start_at_s * 1e9) - stamp
+            if offset is not None:  # (capture's replay --restamp does the same, to "now")
+                payload = restamp_payload(payload, lambda s, o=offset: s + o)
             if corrupt_every and "/camera/" in rec.key and rec.key.endswith(("color", "depth")):
                 n += 1
                 if n % corrupt_every == 0:
@@ -296,18 +276,9 @@ def vehicle_timeline(lines: list[dict]) -> list[tuple[float, float]]:
     out = []
     for d in lines:
         if d.get("key", "").endswith("/sim/truth"):
-            tz = min((time_to_zone_s(v) for v in d["msg"].get("vehicles", [])), default=math.inf)
+            tz = min((time_to_zone_s(v, SAFETY_MARGIN_M) for v in d["msg"].get("vehicles", [])), default=math.inf)
             out.append((d["t_ns"] / 1e9, tz))
     return out
-
-
-def time_to_zone_s(v: dict) -> float:
-    ahead, speed, length = float(v["distance_along_road_m"]), float(v["speed_mps"]), float(v["length_m"])
-    if -(length + SAFETY_MARGIN_M) <= ahead <= SAFETY_MARGIN_M:
-        return 0.0
-    if ahead > SAFETY_MARGIN_M and speed > 0:
-        return (ahead - SAFETY_MARGIN_M) / speed
-    return math.inf
 
 
 def test_link_cut_mid_walk(services, walk):

@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 
 from schemas.messages import Header, Odometry, SimTruth
-from services.capture.sim.presets import cached_recording, preset
+from services.capture.sim.presets import cached_recording, preset, time_to_zone_s
 
 pytestmark = pytest.mark.integration
 
@@ -53,17 +53,6 @@ CROSS_LATENCY_MAX_S = 6.0
 def recording() -> Path:
     """Rendered once per machine and simulator version (~1-2 min on 2 cores), then reused."""
     return cached_recording(PRESET, device=DEVICE)
-
-
-def time_to_zone_s(v: dict) -> float:
-    """Seconds until vehicle ``v`` (a sim truth entry) is within the margin of the crossing line
-    (0 while it is, inf once it has passed)."""
-    ahead, speed, length = float(v["distance_along_road_m"]), float(v["speed_mps"]), float(v["length_m"])
-    if -(length + MARGIN_M) <= ahead <= MARGIN_M:
-        return 0.0
-    if ahead > MARGIN_M and speed > 0:
-        return (ahead - MARGIN_M) / speed
-    return math.inf
 
 
 def heading_deg(q_xyzw) -> float:
@@ -99,7 +88,7 @@ class TruthPlayer:
             t = m.header.stamp_ns * 1e-9
             if self.t0_s is None:
                 self.t0_s = t
-            tz = min((time_to_zone_s(v) for v in m.vehicles), default=math.inf)
+            tz = min((time_to_zone_s(v, MARGIN_M) for v in m.vehicles), default=math.inf)
             for e in m.events:
                 self.events.setdefault(e, t - self.t0_s)
             self.log.append((t - self.t0_s, tz, m.position_m))

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -87,6 +88,18 @@ PRESETS: dict[str, Preset] = {
         },
     ),
 }
+
+
+def time_to_zone_s(vehicle: dict, margin_m: float) -> float:
+    """Seconds until a ``sim/truth`` vehicle is within ``margin_m`` of the crossing line (0 while
+    it is, inf once it has passed): for tests that judge crossroad's decisions against the truth."""
+    ahead, speed = float(vehicle["distance_along_road_m"]), float(vehicle["speed_mps"])
+    length = float(vehicle["length_m"])
+    if -(length + margin_m) <= ahead <= margin_m:
+        return 0.0
+    if ahead > margin_m and speed > 0:
+        return (ahead - margin_m) / speed
+    return math.inf
 
 
 def preset(name: str) -> Preset:
