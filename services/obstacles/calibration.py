@@ -198,6 +198,19 @@ ADOPT_SPREAD_M = 0.03
 #: separate looks, not one long stare at a lower road) the stored height is replaced.
 DISAGREE_M = 0.06
 REPLACE_SPAN_S = 20.0
+#: Uncalibrated, ADOPT_NEAR_M lets the first floor in view be 2.5 m ahead: walking up to a kerb,
+#: its edge goes below the view (1.4-1.7 m ahead) and the road beyond it is then the only ground in
+#: view, a continuous plane 10-15 cm lower than the floor under the feet (the crossing walk adopted
+#: 1.73 m for a 1.60 m camera this way, and the road, once stepped onto, became a 13 cm
+#: "obstacle" all around). The level the user stands on is known from views that saw it: the
+#: floor right under the feet (CLEAR_VIEW_NEAR_M) or the floor before a drop-off seen ahead (a
+#: drop-off is only reported with floor at the user's level nearer). A view measuring the ground
+#: more than this below that level (a higher camera) is the lower ground beyond the step, not the
+#: floor: the camera's height above the floor under the feet does not jump by a step. The same
+#: above it (the far kerb's pavement seen from the road, the near road edge below the view). The
+#: level is the median of such views over the last ADOPT_SPAN_S in which there were some (the
+#: last view before the edge leaves the view is a thin strip of floor: its fit slid 10 cm).
+LOWER_GROUND_M = DISAGREE_M
 
 
 @dataclass
@@ -223,6 +236,9 @@ class OnlineCalibration:
         self._views: list[tuple[float, float]] = []  # (stamp_s, measured height) of clear views
         self._disagree_since_s: float | None = None
         self.disagreeing = False
+        #: The camera height above the level the user was last seen standing on (see LOWER_GROUND_M).
+        self.level_m: float | None = None
+        self._level_views: list[tuple[float, float]] = []
 
     @staticmethod
     def clear_view(res, near_m: float = CLEAR_VIEW_NEAR_M) -> bool:
@@ -230,10 +246,25 @@ class OnlineCalibration:
                 and res.fit_near_m is not None and res.fit_near_m <= near_m
                 and not any(h.sector == "ahead" for h in res.hazards))
 
+    @staticmethod
+    def sees_step_down(res) -> bool:
+        """The depth confirmed the floor and a drop-off ahead with that floor before it: the fit is
+        of the level the user stands on (not the lower ground beyond)."""
+        return (bool(getattr(res, "floor_visible", False)) and res.measured_height_m is not None
+                and res.fit_cells >= CLEAR_VIEW_MIN_CELLS
+                and any(c.sector == "ahead" and c.kind == "drop_off" for c in getattr(res, "candidates", ())))
+
     def update(self, res, stamp_s: float) -> CalibrationEvent | None:
+        if self.clear_view(res) or self.sees_step_down(res):
+            self._level_views.append((stamp_s, float(res.measured_height_m)))
+            while self._level_views[0][0] < stamp_s - ADOPT_SPAN_S:
+                self._level_views.pop(0)
+            self.level_m = float(np.median([v[1] for v in self._level_views]))
         if not self.clear_view(res, CLEAR_VIEW_NEAR_M if self.calibrated else ADOPT_NEAR_M):
             return None
         h = float(res.measured_height_m)
+        if not self.calibrated and self.level_m is not None and abs(h - self.level_m) > LOWER_GROUND_M:
+            return None  # ground beyond a step (lower or higher), not the floor under the feet
         self._views.append((stamp_s, h))
         while self._views and self._views[0][0] < stamp_s - ADOPT_SPAN_S:
             self._views.pop(0)

@@ -168,3 +168,40 @@ def test_step_down_is_still_said_after_its_edge_went_below_the_view():
         k += 1
     assert res.status == "floor_not_in_view" and res.clear_ahead_m is None
     assert not [h for h in res.hazards if h.kind == "drop_off"]
+
+
+def test_uncalibrated_walk_to_a_kerb_does_not_adopt_the_road_seen_beyond_it():
+    # Uncalibrated, walking up to a 13 cm kerb at 10 fps, then waiting at it looking at the road:
+    # the edge goes below the view and the road is the only ground in view, a plane 13 cm lower.
+    # It used to be adopted as the floor (camera "1.73 m" for 1.60 m), and once the user stepped
+    # onto the road the road itself was a 13 cm obstacle all around ("Stop. Obstacle ahead").
+    from services.obstacles.floor import Intrinsics
+    from services.obstacles.synth import accel_at_rest
+
+    runner = Runner(ObstaclesConfig())
+    runner.intrinsics(Intrinsics(*[getattr(D455_640, f) for f in ("width", "height", "fx", "fy", "cx", "cy")]))
+    scene = Scene(step_y_m=3.0, step_depth_m=0.13)
+    frame_ns = 100_000_000
+    k = 0
+
+    def feed(T, depth=None):
+        nonlocal k
+        stamp = 1_000_000_000 + k * frame_ns
+        k += 1
+        runner.att.update([stamp], [accel_at_rest(T)], [[0.0, 0.0, 0.0]])
+        return runner.frame(render_depth(scene, T) if depth is None else depth, stamp, None)
+
+    for i in range(20):  # 1 m/s from 3.0 m to 1.0 m before the edge: the kerb is seen, then not
+        feed(camera_pose(0, 0.1 * i, 1.6, 0, 12.0, 1.0))
+    T = camera_pose(0, 2.6, 1.6, 0, 12.0, 1.0)  # waiting 0.4 m before the edge
+    depth = render_depth(scene, T)
+    for _ in range(int(2 * cal.ADOPT_SPAN_S * 10)):
+        feed(T, depth)
+    assert not runner.online.calibrated or runner.online.height_m == pytest.approx(1.6, abs=0.04)
+    # On the road (camera 1.60 m above it): the road is the floor, adopted, nothing around.
+    T = camera_pose(0, 3.6, 1.6 - 0.13, 0, 12.0, 1.0)
+    depth = render_depth(scene, T)
+    for _ in range(int(1.5 * cal.ADOPT_SPAN_S * 10)):
+        res = feed(T, depth)
+    assert runner.online.calibrated and runner.online.height_m == pytest.approx(1.6, abs=0.02)
+    assert res.status == "ok" and res.hazards == []
