@@ -102,12 +102,25 @@ class Printer:
             self.decisions.append(msg.decision)
 
 
-def spawn(args: list[str], log_dir: Path, name: str) -> subprocess.Popen:
+def spawn(args: list[str], log_dir: Path, name: str, env: dict[str, str] | None = None) -> subprocess.Popen:
     log_dir.mkdir(parents=True, exist_ok=True)
     out = open(log_dir / f"{name}.log", "w")
     cmd = [sys.executable, "-m", "wayguide", *args]
     log.info("demo: starting %s", " ".join(cmd))
-    return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=ROOT)
+    return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=ROOT,
+                            env={**os.environ, **(env or {})})
+
+
+def start_height_m(recording: Path) -> float | None:
+    """The simulated camera's height above the floor at the start of the walk (sim/truth)."""
+    import msgpack
+
+    from services.capture.recording import read_recording
+
+    for rec in read_recording(recording):
+        if rec.key.endswith("/sim/truth"):
+            return float(msgpack.unpackb(rec.payload, raw=False)["position_m"][2])
+    return None
 
 
 def stop_all(procs: dict[str, subprocess.Popen]) -> None:
@@ -150,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     endpoint = f"tcp/127.0.0.1:{port}"
     bus_args = ["--connect", endpoint]
 
+    obstacles_env: dict[str, str] = {}
     if args.camera == "recording":
         if args.recording or args.scenario:
             recording = Path(args.recording) if args.recording else make_recording(
@@ -166,6 +180,13 @@ def main(argv: list[str] | None = None) -> int:
             road_config = out_dir / "crossroad.toml"
             road_config.write_text(walk.crossroad_toml())
             crossroad_extra = ["--config", str(road_config)]
+            # The simulated user did the set-up step (looking down at the floor: their camera
+            # height); this walk alone never shows the floor under the feet for long enough
+            # without a kerb in view to learn it (services/obstacles/README.md).
+            height = start_height_m(recording)
+            if height is not None:
+                obstacles_env["WAYGUIDE_OBSTACLES_CAMERA_HEIGHT_M"] = f"{height:.3f}"
+                print(f"the simulated user calibrated their camera height at set-up: {height:.2f} m", flush=True)
         # restamped: the walk plays as if the camera saw it now (voice drops warnings of old frames)
         capture_args = ["capture", "--source", "replay", "--file", str(recording), "--speed", str(args.speed),
                         "--restamp"]
@@ -199,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     procs: dict[str, subprocess.Popen] = {}
     try:
         for name in SERVICES:
-            procs[name] = spawn(service_args[name] + bus_args, logs, name)
+            procs[name] = spawn(service_args[name] + bus_args, logs, name,
+                                obstacles_env if name == "obstacles" else None)
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         while not set(SERVICES) <= alive:
             for name, p in procs.items():

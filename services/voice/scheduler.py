@@ -200,7 +200,7 @@ class Scheduler:
             out.append(Decision("preempt", item, f"{item.priority} cuts off {playing.priority}", victim=playing))
         elif self._supersedes_playing(item):
             # What is playing is out of date: "Cross now" must not wait (and expire) behind the
-            # "Wait ..." it replaces. It passed the cooldown, so it says something different.
+            # "Wait ..." it replaces.
             self.stats.preemptions += 1
             out.append(Decision("preempt", item, f"newer '{item.key}' replaces the one playing", victim=playing))
         else:
@@ -256,9 +256,11 @@ class Scheduler:
             or self._supersedes_playing(item)
 
     def _supersedes_playing(self, item: Item) -> bool:
-        """A newer request of the key being said, at least as urgent (a changed decision)."""
+        """A newer request of the key being said, of another category (a changed decision: WAIT
+        -> CROSS), at least as urgent. A new detail of the same category waits its turn."""
         playing = self.playing
-        return playing is not None and playing.key == item.key and item.rank <= playing.rank
+        return (playing is not None and playing.key == item.key and item.category != playing.category
+                and item.rank <= playing.rank)
 
     def forget(self, key: str) -> None:
         """Clear a key's cooldown (the node does it when a watched service changes state)."""

@@ -13,8 +13,9 @@ class Clock:
         return self.t
 
 
-def item(rid, priority="normal", key=None, ttl=5.0, stamp=None, clock=None, text=None, magnitude=None):
-    return Item(rid, text or f"text {rid}", priority, "test", key or rid, ttl,
+def item(rid, priority="normal", key=None, ttl=5.0, stamp=None, clock=None, text=None, magnitude=None,
+         category="test"):
+    return Item(rid, text or f"text {rid}", priority, category, key or rid, ttl,
                 stamp if stamp is not None else clock.t, magnitude=magnitude)
 
 
@@ -118,9 +119,11 @@ def test_same_key_while_playing_is_suppressed(clock):
     s.submit(item("a", key="k", text="Same.", clock=clock))
     s.start(s.next()[0])
     assert outcomes(s.submit(item("b", key="k", text="Same.", clock=clock)))[0][0] == "suppressed"
-    # a changed message of the key being said replaces it at once (it is out of date)
-    d = s.submit(item("c", key="k", text="Different.", clock=clock))
-    assert outcomes(d) == [("preempt", "c")] and d[0].victim.request_id == "a"
+    # a new detail of the same category waits its turn ...
+    assert outcomes(s.submit(item("c", key="k", text="Different.", clock=clock)))[0][0] == "queued"
+    # ... a changed category of the key being said replaces it at once (it is out of date)
+    d = s.submit(item("d", key="k", text="Other.", category="other", clock=clock))
+    assert outcomes(d) == [("dropped", "c"), ("preempt", "d")] and d[1].victim.request_id == "a"
 
 
 def test_interrupted_does_not_count_as_said(clock):
@@ -178,15 +181,17 @@ def test_a_changed_decision_cuts_off_the_one_being_said():
     does not queue behind it until its short ttl runs out)."""
     clock = Clock()
     s = Scheduler(clock=clock)
-    s.submit(item("cross", "high", key="decision", text="Cross now.", ttl=1.5, clock=clock))
+    s.submit(item("cross", "high", key="decision", text="Cross now.", ttl=1.5, clock=clock, category="cross"))
     s.start(s.next()[0])
-    d = s.submit(item("wait", "high", key="decision", text="Wait. Car from the right.", clock=clock))
+    d = s.submit(item("wait", "high", key="decision", text="Wait. Car from the right.", clock=clock,
+                      category="wait"))
     assert outcomes(d) == [("preempt", "wait")] and d[0].victim.request_id == "cross"
     # a less urgent message of the same key does not cut off a more urgent one
     s2 = Scheduler(clock=clock)
     s2.submit(item("u", "urgent", key="k", text="Go back!", clock=clock))
     s2.start(s2.next()[0])
-    assert outcomes(s2.submit(item("h", "high", key="k", text="Wait.", clock=clock))) == [("queued", "h")]
+    assert outcomes(s2.submit(item("h", "high", key="k", text="Wait.", clock=clock, category="wait"))) == [
+        ("queued", "h")]
 
 
 def test_a_suppressed_repeat_still_supersedes_the_older_request_pending_under_its_key(clock):
