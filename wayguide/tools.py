@@ -33,10 +33,18 @@ def _expr(text: str, device: str) -> str:
     return text if text.startswith(f"{ROOT}/") or text.startswith("**") else f"{ROOT}/{device}/{text}"
 
 
-def _open_bus(args):
-    from wayguide.bus import ZenohBus, bus_config_from_args
+def _start(parser: argparse.ArgumentParser, argv: list[str] | None):
+    """Shared start of the bus tools: bus flags, quiet logging, signals, the bus -> (args, stop, bus)."""
+    from wayguide.bus import ZenohBus, add_bus_arguments, bus_config_from_args
+    from wayguide.logs import setup_logging
+    from wayguide.node import StopFlag
 
-    return ZenohBus(bus_config_from_args(args))
+    add_bus_arguments(parser)
+    args = parser.parse_args(argv)
+    setup_logging("WARNING")
+    stop = StopFlag()
+    stop.install()
+    return args, stop, ZenohBus(bus_config_from_args(args))
 
 
 class TopicStats:
@@ -80,9 +88,7 @@ class TopicStats:
 
 
 def main_topics(argv: list[str] | None = None) -> int:
-    from wayguide.bus import add_bus_arguments
-    from wayguide.logs import setup_logging
-    from wayguide.node import StopFlag, entry_point
+    from wayguide.node import entry_point
 
     @entry_point
     def run(argv):
@@ -90,12 +96,7 @@ def main_topics(argv: list[str] | None = None) -> int:
         p.add_argument("--duration", type=float, default=2.0, help="seconds to listen (default 2)")
         p.add_argument("--json", action="store_true", help="print JSON instead of a table")
         p.add_argument("--all-devices", action="store_true", help="listen to wayguide/** (default: this device)")
-        add_bus_arguments(p)
-        args = p.parse_args(argv)
-        setup_logging("WARNING")
-        stop = StopFlag()
-        stop.install()
-        bus = _open_bus(args)
+        args, stop, bus = _start(p, argv)
         stats = TopicStats()
         expr = f"{ROOT}/**" if args.all_devices else f"{ROOT}/{bus.device}/**"
         try:
@@ -156,9 +157,7 @@ def describe(key: str, payload: bytes) -> dict:
 
 
 def main_echo(argv: list[str] | None = None) -> int:
-    from wayguide.bus import add_bus_arguments
-    from wayguide.logs import setup_logging
-    from wayguide.node import Inbox, StopFlag, entry_point
+    from wayguide.node import Inbox, entry_point
 
     @entry_point
     def run(argv):
@@ -167,12 +166,7 @@ def main_echo(argv: list[str] | None = None) -> int:
         p.add_argument("--count", type=int, default=0, help="stop after this many messages (0: until signal)")
         p.add_argument("--timeout", type=float, default=0.0, help="give up after this many seconds (0: never)")
         p.add_argument("--json", action="store_true", help="one JSON object per line")
-        add_bus_arguments(p)
-        args = p.parse_args(argv)
-        setup_logging("WARNING")
-        stop = StopFlag()
-        stop.install()
-        bus = _open_bus(args)
+        args, stop, bus = _start(p, argv)
         inbox: Inbox[tuple[str, bytes]] = Inbox(maxlen=256)
         expr = _expr(args.key, bus.device)
         n = 0
