@@ -28,14 +28,14 @@ sys.path.insert(0, str(REPO))
 from services.odometry.config import METHODS, OdometryConfig  # noqa: E402
 from services.odometry.evaluate import metrics, run, table  # noqa: E402
 
-#: (scenario, duration_s): at least 50 m of walking each (the street's route slows at its kerbs
-#: and crossings: 52 s gave 49.8 m on seed 2, 54 s 48.8 m on seed 5, so 58 s), except "stops",
-#: whose route (services/capture/sim/scenarios.py, a fixed 40 m hall) is short walks between
-#: 8-15 s stands and ends after ~29 m (at ~150 s). 50 m of "stops" needs a longer hall in the
-#: simulator (not this bench's to change); 100 s (~17-20 m, six or so stands) is what a bench run
-#: on a shared 2-core machine affords. The order (and so each walk's seed) is the one of earlier
-#: results; the longest comes first, which keeps the worker pool busy.
-WALKS = [("stops", 100.0), ("corridor", 48.0), ("street", 58.0), ("crowd", 48.0), ("turns", 48.0)]
+#: (scenario, duration_s, simulator parameters): at least 50 m of walking each (the street's route
+#: slows at its kerbs and crossings: 52 s gave 49.8 m on seed 2, 54 s 48.8 m on seed 5, so 58 s).
+#: "stops" alternates 8-15 s stands with 2-4 m walks (~3 m per 14 s): 50 m takes ~250-270 s and a
+#: hall longer than the scenario's default 40 m, hence 90 m and 270 s (52.8 m on seed 0). The order
+#: (and so each walk's seed) is the one of earlier results; the longest comes first, which keeps
+#: the worker pool busy.
+WALKS = [("stops", 270.0, {"length_m": 90.0}), ("corridor", 48.0, {}), ("street", 58.0, {}), ("crowd", 48.0, {}),
+         ("turns", 48.0, {})]
 #: Walks shorter than this are flagged in the table and the JSON (the issue asks for >= 50 m).
 MIN_WALK_M = 50.0
 QUICK_DURATION_S = 15.0
@@ -51,16 +51,16 @@ def horizontal_final_error(est, gt) -> float:
     return float(np.linalg.norm(e - up * (e @ up)))
 
 
-def one_walk(job: tuple[str, int, float, tuple[str, ...]]) -> dict:
+def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
     from services.odometry.fusion import Odometer
     from services.odometry.inputs import SimulatedWalk
 
     import cv2
 
     cv2.setNumThreads(1)  # the target is "one core": OpenCV's own threads would blur that
-    scenario, seed, duration, methods = job
+    scenario, seed, duration, methods, params = job
     t0 = time.time()
-    src = SimulatedWalk(scenario, seed, duration)
+    src = SimulatedWalk(scenario, seed, duration, **params)
     cfg = OdometryConfig()
     odos = {m: Odometer(src.intrinsics, cfg, m) for m in methods}
     poses = {m: [] for m in methods}
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", default="0,1,2,3,4", help="one seed per walk, in the order of the walks")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--quick", action="store_true", help=f"{QUICK_DURATION_S:.0f} s walks (for tuning)")
-    p.add_argument("--walks", default=",".join(w for w, _ in WALKS))
+    p.add_argument("--walks", default=",".join(w for w, *_ in WALKS))
     p.add_argument("--methods", default=",".join(METHODS), help="subset of the methods (fresh-seed checks)")
     p.add_argument("--no-slambook", action="store_true", help="skip the real slambook2 pairs")
     p.add_argument("--out", default=str(REPO / "results" / "odometry.json"))
@@ -141,9 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     methods = tuple(m for m in METHODS if m in args.methods.split(","))
     seeds = [int(s) for s in args.seeds.split(",")]
     chosen = [w for w in WALKS if w[0] in args.walks.split(",")]
-    jobs = [(name, seeds[i % len(seeds)], QUICK_DURATION_S if args.quick else dur, methods)
-            for i, (name, dur) in enumerate(chosen)]
-    print(f"odometry bench: {len(jobs)} walks {[f'{a}:{b}' for a, b, _, _ in jobs]}, methods {list(methods)}", flush=True)
+    jobs = [(name, seeds[i % len(seeds)], QUICK_DURATION_S if args.quick else dur, methods, params)
+            for i, (name, dur, params) in enumerate(chosen)]
+    print(f"odometry bench: {len(jobs)} walks {[f'{a}:{b}' for a, b, *_ in jobs]}, methods {list(methods)}", flush=True)
     t0 = time.time()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for j in jobs:
             keep(one_walk(j))
-    order = {f"{a}:{b}": i for i, (a, b, _, _) in enumerate(jobs)}
+    order = {f"{a}:{b}": i for i, (a, b, *_) in enumerate(jobs)}
     walks.sort(key=lambda w: order[w["walk"]])
     rows = [r for w in walks for r in w["rows"]]
     for m in methods:

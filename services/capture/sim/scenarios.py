@@ -355,7 +355,7 @@ def build_stops(seed: int, p: dict[str, Any]) -> Scene:
     rng = _rng(seed, "stops")
     world = World(seed, lighting=Lighting(pools_period_m=3.0, gain=p["light_gain"]))
     width = float(rng.uniform(5.0, 8.0))
-    length = 40.0
+    length = float(p["length_m"])
     add_corridor(world, length, width, 3.2, floor_material=str(rng.choice(["floor_tiles", "floor_noise"])),
                  segment_m=6.0, y0_m=-3.0, wall_material=["wall_noise", "wall_bricks"], rng=rng, blank_frac=0.1)
     course = Course(0.0, 0.0, 90.0)
@@ -800,7 +800,8 @@ SCENARIOS: dict[str, ScenarioSpec] = {
     "turns": ScenarioSpec("turns", build_turns.__doc__ or "", {
         "side_m": 0.0, "direction": "random", "laps": 3, "blank_frac": 0.15, "n_pillars": 12, "light_gain": 1.0,
     }, build_turns),
-    "stops": ScenarioSpec("stops", build_stops.__doc__ or "", {"n_people": 5, "light_gain": 1.0}, build_stops),
+    "stops": ScenarioSpec("stops", build_stops.__doc__ or "", {"length_m": 40.0, "n_people": 5, "light_gain": 1.0},
+                          build_stops),
     "crowd": ScenarioSpec("crowd", build_crowd.__doc__ or "", {
         "length_m": 60.0, "n_people": 14, "light_gain": 1.0}, build_crowd),
     "hazards": ScenarioSpec("hazards", build_hazards.__doc__ or "", {"outdoor": False, "light_gain": 1.0}, build_hazards),
