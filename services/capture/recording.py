@@ -16,12 +16,11 @@ import logging
 import os
 import threading
 import time
-
-import msgpack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
 
+import msgpack
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 

@@ -92,8 +92,7 @@ class CrossroadPipeline:
         self.mode = "deciding"
         self.arrived_at: float | None = None
         self.clear_since: float | None = None
-        self.last_decision = ""
-        self.last_decision: str | None = None
+        self.last_decision: str | None = None  # set by _out, for every decision published
         self.wanted_camera = "none"
         self._ranges: dict[str, float] = {}
 
@@ -281,7 +280,6 @@ class CrossroadPipeline:
                                          self._class_of(road.wanted_camera, d.blocking_track_id))
             if r:
                 speech.append(r)
-        self.last_decision = d.decision
         return self._out(d.decision, d.reason, road, now_s, speech, d)
 
     def _step_crossing(self, now_s: float, speech: list) -> StepOutput:

@@ -173,16 +173,9 @@ class Scheduler:
             # The new request repeats what the user was just told, and it is newer than anything
             # still pending under its key: that older request is out of date ("Wait" queued behind
             # "Cross now", then the decision went back to CROSS) and must not be said after it.
-            older = self.pending.pop(item.key, None)
-            if older is not None:
-                self.stats.dropped += 1
-                out.append(Decision("dropped", older, f"superseded by newer request {item.request_id} of "
-                                                      f"'{item.key}' (itself a repeat, suppressed)"))
+            out += self._supersede_pending(item, " (itself a repeat, suppressed)")
             return out
-        older = self.pending.pop(item.key, None)
-        if older is not None:
-            self.stats.dropped += 1
-            out.append(Decision("dropped", older, f"superseded by newer request {item.request_id} of '{item.key}'"))
+        out += self._supersede_pending(item)
         self.pending[item.key] = item
         # Bounded: drop the least urgent, oldest pending item (possibly the new one).
         while len(self.pending) > self.max_pending:
@@ -195,7 +188,7 @@ class Scheduler:
             return out  # the new one was the victim
         self.stats.queued += 1
         playing = self.playing
-        if playing is not None and item.rank <= RANK[self.preempt_from] and item.rank < playing.rank:
+        if self._outranks_playing(item):
             self.stats.preemptions += 1
             out.append(Decision("preempt", item, f"{item.priority} cuts off {playing.priority}", victim=playing))
         elif self._supersedes_playing(item):
@@ -251,9 +244,20 @@ class Scheduler:
             del self._said[item.key]
 
     def should_preempt(self, item: Item) -> bool:
+        return self._outranks_playing(item) or self._supersedes_playing(item)
+
+    def _supersede_pending(self, item: Item, note: str = "") -> list[Decision]:
+        """Drop the older request pending under ``item``'s key (newest per key)."""
+        older = self.pending.pop(item.key, None)
+        if older is None:
+            return []
+        self.stats.dropped += 1
+        return [Decision("dropped", older, f"superseded by newer request {item.request_id} of '{item.key}'{note}")]
+
+    def _outranks_playing(self, item: Item) -> bool:
+        """More urgent than what is playing, and urgent enough to cut it off (``preempt_from``)."""
         playing = self.playing
-        return (playing is not None and item.rank <= RANK[self.preempt_from] and item.rank < playing.rank) \
-            or self._supersedes_playing(item)
+        return playing is not None and item.rank <= RANK[self.preempt_from] and item.rank < playing.rank
 
     def _supersedes_playing(self, item: Item) -> bool:
         """A newer request of the key being said, of another category (a changed decision: WAIT
