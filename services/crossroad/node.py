@@ -1,7 +1,7 @@
 """``wayguide crossroad``: the crossroad service on the bus (thin I/O around CrossroadPipeline).
 
 Subscribes camera/front/color (+ depth, info), camera/left|right/color (+ info), odometry/pose,
-obstacles/hazards and, with ``--detector sim`` only, sim/truth (true vehicle boxes go through the
+obstacles/hazards, voice/event (to ask again for a decision voice could not say) and, with ``--detector sim`` only, sim/truth (true vehicle boxes go through the
 measured detector model instead of YOLO). Publishes crossroad/detections, crossroad/tracks,
 crossroad/state, camera/control, voice/request and crossroad/health; liveliness ``crossroad``.
 
@@ -21,12 +21,14 @@ from typing import Any
 
 from schemas.images import color_array, depth_m
 from schemas.messages import (CameraControl, CameraInfo, ColorImage, CrossingState, Detection, DepthImage,
-                              Odometry, Obstacles, SimTruth, Track, VehicleDetections, VehicleTracks)
+                              Odometry, Obstacles, SimTruth, SpeechEvent, Track, VehicleDetections, VehicleTracks)
 from services.crossroad.config import CrossroadConfig
 from services.crossroad.detector_model import DetectorModel, TrueBox, load_profile, models_for
 from services.crossroad.lights import read_light
 from services.crossroad.pipeline import CrossroadPipeline
 from services.crossroad.ranging import Intrinsics, RangeEstimate, depth_lookup, estimate
+from services.crossroad.speech import NOT_HEARD
+from services.crossroad.speech import SOURCE as SPEECH_SOURCE
 from wayguide.bus import ZenohBus, add_bus_arguments, bus_config_from_args
 from wayguide.config import config_path, load_section
 from wayguide.errors import WayguideError
@@ -42,6 +44,8 @@ CONTROL_REPEAT_S = 2.0
 TRUTH_KEEP = 64
 #: Idle wait of the worker loop when no frame is new.
 IDLE_WAIT_S = 0.005
+#: voice/event reports on our lost requests kept between decisions (a few per second at most).
+VOICE_EVENTS_KEPT = 32
 COCO_IDS = {"bicycle": 1, "car": 2, "motorcycle": 3, "bus": 5, "truck": 7, "traffic light": 9}
 
 
@@ -99,11 +103,13 @@ class CrossroadNode:
         self.last_depth: DepthImage | None = None
         self.poses: Inbox = Inbox(64)
         self.obstacles: Latest = Latest()
+        #: What voice did with our requests (a lost decision is asked for again: speech.py).
+        self.voice_events: Inbox = Inbox(VOICE_EVENTS_KEPT)
         self.truths: dict[int, SimTruth] = {}
         self._truth_lock = threading.Lock()
         self.counters = {"front_frames": 0, "side_frames": 0, "side_frames_ignored": 0, "detector_errors": 0,
                          "bad_frames": 0, "states": 0, "speech": 0, "camera_controls": 0, "truth_missing": 0,
-                         "frames_without_info": 0}
+                         "frames_without_info": 0, "speech_not_heard": 0}
         self._warned_info: set[str] = set()
         self._seq = 0
         self._clock: tuple[float, float] | None = None  # (stamp_s, monotonic)
@@ -137,8 +143,13 @@ class CrossroadNode:
         b.subscribe("camera/front/depth", lambda k, m: self.depth.put(m))
         b.subscribe("odometry/pose", lambda k, m: self.poses.put(m))
         b.subscribe("obstacles/hazards", lambda k, m: self.obstacles.put(m))
+        b.subscribe("voice/event", lambda k, m: self._on_voice_event(m))
         if self.cfg.detector == "sim":
             b.subscribe("sim/truth", lambda k, m: self._on_truth(m))
+
+    def _on_voice_event(self, m: SpeechEvent) -> None:
+        if m.request_id.startswith(SPEECH_SOURCE + "-") and m.event in NOT_HEARD:  # ours, and lost
+            self.voice_events.put(m)
 
     def _on_info(self, camera: str, m: CameraInfo) -> None:
         """Each camera's CameraInfo replaces the configured default intrinsics (ranging, reliable
@@ -313,6 +324,11 @@ class CrossroadNode:
             p: Odometry
             if p.valid:
                 self.pipe.on_pose(p.header.stamp_ns * 1e-9, p.position_m, p.heading_deg)
+        for ev in self.voice_events.drain():
+            ev: SpeechEvent
+            if self.pipe.speaker.on_voice_event(now, ev.request_id, ev.event):
+                self.counters["speech_not_heard"] += 1
+                log.info("voice did not say %r (%s: %s): asking again", ev.text, ev.event, ev.reason)
         o: Obstacles | None = self.obstacles.take(0)
         if o is not None:
             self.pipe.on_obstacles(o.hazards)

@@ -295,6 +295,34 @@ def test_speech_texts_and_priorities():
     assert "Veering right" in v.text
 
 
+def test_a_decision_voice_could_not_say_is_asked_for_again():
+    sp = Speaker(boot="b")
+    w = sp.on_decision(0.0, "WAIT", "car", "right", None, "car")
+    assert sp.on_decision(0.1, "WAIT", "car", "right", None, "car") is None
+    # Voice says it expired behind obstacle warnings: the next step asks again, as it stands now.
+    assert sp.on_voice_event(3.0, w.request_id, "expired")
+    again = sp.on_decision(3.1, "WAIT", "car", "right", None, "car")
+    assert again is not None and again.text == w.text and again.request_id != w.request_id
+    # Heard (started / suppressed as a repeat) or not ours: nothing changes.
+    assert not sp.on_voice_event(3.2, again.request_id, "started")
+    assert not sp.on_voice_event(3.2, "obstacles-4", "expired")
+    assert sp.on_decision(3.3, "WAIT", "car", "right", None, "car") is None
+    # Cut off by an urgent warning, but lost again within RESAY_MIN_INTERVAL_S: no flood.
+    assert not sp.on_voice_event(3.5, again.request_id, "interrupted")
+    # A request replaced by a newer one of its key (WAIT -> CROSS) is not said again.
+    c = sp.on_decision(5.0, "CROSS", "", "right", 12.0)
+    assert not sp.on_voice_event(5.1, again.request_id, "interrupted")
+    assert sp.on_decision(5.2, "CROSS", "", "right", 11.0) is None  # "cross now" once per episode...
+    assert sp.on_voice_event(6.5, c.request_id, "expired")  # ...unless the user never heard it
+    c2 = sp.on_decision(6.6, "CROSS", "", "right", 10.0)
+    assert c2 is not None and c2.text == "Cross now. Road clear for ten seconds." and c2.ttl_s <= 1.5
+    # The road's announcement is context only: not asked for again.
+    r = sp.on_road(7.0, "left")
+    assert not sp.on_voice_event(9.0, r.request_id, "expired")
+    # Ids differ across restarts (voice may still report on a dead process's requests).
+    assert Speaker().on_decision(0.0, "WAIT", "car", "right", None, "car").request_id != w.request_id
+
+
 def test_a_near_truck_hides_the_far_lane_and_limits_the_sight():
     from services.crossroad.decision import occlusion_start_m
     from services.crossroad.scenarios import Camera, Vehicle, vehicle_box

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from schemas.messages import CameraInfo, ColorImage, Header, SimTruth
+from schemas.messages import CameraInfo, ColorImage, Header, SimTruth, SpeechEvent
 from services.crossroad.config import CrossroadConfig
 from services.crossroad.detector_model import (DetectorModel, TrueBox, load_profile, reliable_range_m,
                                                size_profile)
@@ -85,7 +85,8 @@ def test_node_on_fake_bus_enables_the_side_camera_and_decides(profile):
 
     net = FakeNetwork()
     bus, probe = FakeBus("wg0", net), FakeBus("wg0", net)
-    got = {"control": [], "state": [], "det": []}
+    got = {"control": [], "state": [], "det": [], "speech": []}
+    probe.subscribe("voice/request", lambda k, m: got["speech"].append(m))
     probe.subscribe("camera/control", lambda k, m: got["control"].append(m))
     probe.subscribe("crossroad/state", lambda k, m: got["state"].append(m))
     probe.subscribe("crossroad/detections", lambda k, m: got["det"].append(m))
@@ -108,6 +109,14 @@ def test_node_on_fake_bus_enables_the_side_camera_and_decides(profile):
     assert got["det"] and got["det"][-1].model == "sim-detector-model"
     # The right camera has sent nothing yet: the service can not judge, and says so.
     assert got["state"][-1].decision == "UNKNOWN" and "right camera" in got["state"][-1].reason
+    # Voice could not say it (expired behind other speech): the node asks for it again.
+    said = got["speech"][-1]
+    assert said.key == "crossroad:decision" and "cannot judge" in said.text
+    probe.publish("voice/event", SpeechEvent(Header(0, stamp, "voice"), said.request_id, "expired", said.text,
+                                             said.priority, said.category, "ttl ran out"))
+    node.decide()
+    assert got["speech"][-1].text == said.text and got["speech"][-1].request_id != said.request_id
+    assert node.counters["speech_not_heard"] == 1
     # Malformed input does not crash it: a frame with no truth gives no detections.
     probe.publish("camera/front/color", ColorImage(Header(99, base + 3_000_000_000, "front"), 640, 480, "bgr8", img))
     node.process_front(node.frames["front"].take(0))
