@@ -21,6 +21,7 @@ from services.obstacles.config import ObstaclesConfig
 from services.obstacles.floor import (FloorPlane, Intrinsics, PriorFit, fit_floor, fit_floor_prior, floor_tolerance_m,
                                       prior_plane)
 from services.obstacles.hazards import Candidate, HazardTracker, find_candidates, sector_masks
+from services.obstacles.motion import Travel
 
 log = logging.getLogger(__name__)
 
@@ -46,9 +47,20 @@ FIT_MAX_POINTS = 2500
 
 
 #: A drop-off ahead whose edge went below the view (the ground in view lower than the floor) is
-#: still reported this long after it was last seen: walking at 1.1 m/s from where the edge leaves
-#: the view (1.4-1.7 m) to the edge takes 1.3-1.5 s.
+#: still reported, at its last measured distance less the distance walked since (motion.py).
+#: Without odometry, this long after it was last seen: walking at 1.1 m/s from where the edge
+#: leaves the view (1.4-1.7 m) to the edge takes 1.3-1.5 s.
 DROP_HOLD_S = 2.0
+#: With odometry, for as long as the user has not walked past the edge by this much (a stride:
+#: then they stepped down) ...
+DROP_PASSED_M = 0.5
+#: ... nor turned away from it by this much ...
+DROP_TURNED_AWAY_DEG = 60.0
+#: ... nor waited this long (a long wait at a kerb, for a light: odometry standing still drifts
+#: little, but a made-up distance must not live forever).
+DROP_HOLD_MAX_S = 120.0
+#: The held sighting's confidence is scaled by this (it is not seen any more).
+DROP_HOLD_CONFIDENCE = 0.5
 #: Without a floor: what is within this angle of the optical axis and this range is reported.
 BLIND_ROWS_DEG = 15.0
 BLIND_RANGE_M = 3.0
@@ -141,6 +153,8 @@ class ObstacleDetector:
         self.fits_rejected = 0
         self.height_overrides = 0
         self.last_fit: PriorFit | None = None
+        #: Walked distance since a moment (odometry/pose, fed by the node; else a safe bound).
+        self.travel = Travel()
 
     def set_height(self, height_m: float, calibrated: bool = True) -> None:
         self.camera_height_m = float(height_m)
@@ -285,7 +299,7 @@ class ObstacleDetector:
                 # The ground in view is lower than the floor: a drop-off seen ahead a moment ago
                 # has gone below the view as the user walked up to it (looking 10-16 deg down the
                 # lowest image row meets the ground 1.4-1.7 m ahead). Keep warning for a while.
-                held = self.tracker.held("ahead", "drop", stamp_ns, DROP_HOLD_S, _bottom_of_view_m(geo, cfg, plane.height_m))
+                held = self._held_drop(stamp_ns, _bottom_of_view_m(geo, cfg, plane.height_m))
                 if held is not None:
                     cands.append(held)
                     flags.append("step down ahead, its edge below the view")
@@ -309,6 +323,28 @@ class ObstacleDetector:
                    "hazards": (t4 - t3) * 1e3, "total": (time.perf_counter() - t0) * 1e3}
         return FrameResult(stamp_ns, status, "; ".join(flags), floor_visible, plane, labels, cands, hazards, clear,
                            timings, fitted, measured, fit_near, fit_cells)
+
+    def _held_drop(self, stamp_ns: int, bottom_m: float | None) -> Candidate | None:
+        """The drop-off ahead last seen before its edge went below the view, carried over at its
+        distance less the distance walked since (never more than where the view now starts)."""
+        sight = self.tracker.sighting("ahead", "drop")
+        if sight is None:
+            return None
+        c, seen_ns = sight
+        age_s = (stamp_ns - seen_ns) * 1e-9
+        moved = self.travel.since(seen_ns, stamp_ns)
+        if moved.source == "odometry":
+            keep = (age_s <= DROP_HOLD_MAX_S and moved.walked_m <= c.distance_m + DROP_PASSED_M
+                    and abs(moved.turned_deg or 0.0) <= DROP_TURNED_AWAY_DEG)
+        else:
+            keep = age_s <= DROP_HOLD_S
+        if not keep:
+            return None
+        d = max(0.0, c.distance_m - moved.walked_m)
+        if bottom_m is not None:
+            d = min(d, bottom_m)
+        return Candidate(c.sector, c.kind, d, c.bearing_deg, c.height_m, c.cells,
+                         round(c.confidence * DROP_HOLD_CONFIDENCE, 3), held=True)
 
     def message(self, res: FrameResult, header: Header) -> Obstacles:
         pitch, roll = res.angles_deg()

@@ -227,24 +227,13 @@ class HazardTracker:
     def reset(self) -> None:
         self.tracks.clear()
 
-    def held(self, sector: str, group: str, stamp_ns: int, max_age_s: float, max_distance_m: float | None,
-             confidence_factor: float = 0.5) -> Candidate | None:
-        """The last sighting of an active track, to carry over while it cannot be seen.
-
-        For a drop-off whose edge went below the view as the user walked up to it: the track is
-        kept (as a candidate with ``held`` set) for at most ``max_age_s`` after the last frame
-        that saw it, at no more than ``max_distance_m`` (the nearest lower ground in view: the
-        edge is nearer than that).
-        """
+    def sighting(self, sector: str, group: str) -> tuple[Candidate, int] | None:
+        """The last real sighting of an active track and its stamp (to carry it over while it
+        cannot be seen: a drop-off whose edge went below the view, detector.py)."""
         tr = self.tracks.get((sector, group))
         if tr is None or not tr.active or tr.last is None or tr.last_seen_ns is None:
             return None
-        if (stamp_ns - tr.last_seen_ns) * 1e-9 > max_age_s:
-            return None
-        c = tr.last
-        d = c.distance_m if max_distance_m is None else min(c.distance_m, max_distance_m)
-        return Candidate(c.sector, c.kind, d, c.bearing_deg, c.height_m, c.cells,
-                         round(c.confidence * confidence_factor, 3), held=True)
+        return tr.last, tr.last_seen_ns
 
     def update(self, candidates: list[Candidate], stamp_ns: int | None = None) -> list[Hazard]:
         now = {(c.sector, c.group): c for c in candidates}

@@ -1,6 +1,8 @@
 """The obstacles service: depth + IMU in, nearest hazard per sector and speech requests out.
 
-Subscribes ``camera/front/{depth,info,imu}`` (and ``color`` when ``--overlay-dir`` is given);
+Subscribes ``camera/front/{depth,info,imu}``, ``odometry/pose`` (the distance walked since a
+drop-off's edge went below the view; without it a brisk pace is assumed: motion.py) and ``color``
+when ``--overlay-dir`` is given;
 publishes ``obstacles/hazards`` (Obstacles, every depth frame), ``obstacles/labels`` (MaskImage,
 when ``publish_labels``), ``voice/request`` (SpeechRequest) and ``obstacles/health``; liveliness
 token ``obstacles``. Zenoh callbacks only hand data over (Latest for frames, Inbox for IMU); one
@@ -21,13 +23,14 @@ from pathlib import Path
 import numpy as np
 
 from schemas import images
-from schemas.messages import CameraInfo, ColorImage, DepthImage, ImuBatch
+from schemas.messages import CameraInfo, ColorImage, DepthImage, ImuBatch, Odometry
 from services.obstacles import calibration as cal
 from services.obstacles.attitude import AttitudeEstimator
 from services.obstacles.classify import LABELS, upsample_labels
 from services.obstacles.config import ObstaclesConfig
 from services.obstacles.detector import ObstacleDetector, no_frame_message
 from services.obstacles.floor import Intrinsics
+from services.obstacles.motion import Travel
 from services.obstacles.overlay import write_overlay
 from services.obstacles.speech import SpeechPolicy
 from wayguide.bus import ZenohBus, add_bus_arguments, bus_config_from_args
@@ -41,6 +44,8 @@ log = logging.getLogger(__name__)
 SERVICE = "obstacles"
 #: IMU batches kept between two frames (200 Hz / 30 fps ~ 7 samples per batch; room for stalls).
 IMU_INBOX = 256
+#: Poses kept between two frames (odometry publishes one per frame; room for stalls).
+POSE_INBOX = 64
 #: Worker wait for a frame before checking the stop flag (s).
 FRAME_WAIT_S = 0.2
 #: Write an overlay PNG every this many frames (with --overlay-dir).
@@ -74,11 +79,13 @@ class ObstaclesNode:
         self.depth_box: Latest[DepthImage] = Latest()
         self.color_box: Latest[ColorImage] = Latest()
         self.imu_box: Inbox[ImuBatch] = Inbox(IMU_INBOX)
+        self.pose_box: Inbox[Odometry] = Inbox(POSE_INBOX)
+        self.travel = Travel()  # handed to each detector (it outlives a change of intrinsics)
         self.info: CameraInfo | None = None
         self.overlay_dir = Path(overlay_dir) if overlay_dir else None
         self.last_color = None
         self.seq = 0
-        self.counters = {"frames": 0, "published": 0, "speech": 0, "errors": 0, "no_info": 0, "imu_batches": 0}
+        self.counters = {"frames": 0, "published": 0, "speech": 0, "errors": 0, "no_info": 0, "imu_batches": 0, "poses": 0}
         self._last_save = 0.0
         self.online = cal.OnlineCalibration(self.height_m, cfg.default_camera_height_m(), cfg.refresh_calibration)
         self.calibration_note = ""  # said in the heartbeat while the measured floor disagrees
@@ -98,10 +105,14 @@ class ObstaclesNode:
     def on_imu(self, _key, msg: ImuBatch) -> None:
         self.imu_box.put(msg)
 
+    def on_pose(self, _key, msg: Odometry) -> None:
+        self.pose_box.put(msg)
+
     def start(self) -> None:
         self.bus.subscribe("camera/front/depth", self.on_depth)
         self.bus.subscribe("camera/front/info", self.on_info)
         self.bus.subscribe("camera/front/imu", self.on_imu)
+        self.bus.subscribe("odometry/pose", self.on_pose)
         if self.overlay_dir is not None:
             self.bus.subscribe("camera/front/color", self.on_color)
         self.bus.declare_alive(SERVICE)
@@ -112,6 +123,7 @@ class ObstaclesNode:
         intr = Intrinsics.from_camera_info(info)
         if self.detector is None or self.detector.intr != intr:
             self.detector = ObstacleDetector(self.cfg, intr, self.height_m, self.calibrated)
+            self.detector.travel = self.travel
             self.attitude.rotation = np.asarray(info.imu_to_camera_rotation, float).reshape(3, 3)
             log.info("obstacles: %dx%d fx %.1f, camera height %.3f m (%s)", intr.width, intr.height, intr.fx,
                      self.detector.camera_height_m, "calibrated" if self.calibrated else "assumed")
@@ -121,6 +133,9 @@ class ObstaclesNode:
         for batch in self.imu_box.drain():
             self.attitude.update(batch.stamps_ns, batch.accel_mps2, batch.gyro_radps)
             self.counters["imu_batches"] += 1
+        for pose in self.pose_box.drain():
+            self.travel.on_pose(pose.header.stamp_ns, pose.distance_m, pose.heading_deg, pose.valid)
+            self.counters["poses"] += 1
 
     def step(self, msg: DepthImage) -> None:
         """Process one depth frame: publish Obstacles (always), labels, speech."""

@@ -9,6 +9,11 @@
 ``key`` = ``obstacles:<sector>:<kind>``; ``magnitude`` = the distance, so voice repeats a warning
 inside its cooldown when the hazard came closer. A request is made when a hazard first appears,
 when it changes kind, when it came closer by REPEAT_CLOSER_M, or after ``speech_repeat_s``.
+
+A hazard the user is not closing in on (standing at a kerb, waiting for a gap) is a reminder, not
+news: its time-based repeats come one priority lower (an "urgent" one no longer cuts off the
+crossing assistant's "Wait. Car from the right.") and each one waits twice as long as the last,
+up to STANDING_REPEAT_MAX_S. Coming closer, or a new hazard, starts over at full priority.
 """
 
 from __future__ import annotations
@@ -20,6 +25,11 @@ from schemas.messages import Hazard, Header, SpeechRequest
 
 #: Say a standing hazard again when it came this much closer (metres).
 REPEAT_CLOSER_M = 0.5
+#: Longest wait between reminders of a hazard that is not coming closer (a minute of waiting at
+#: a kerb hears it ~4 times: 3, 6, 12, 24 s with the default speech_repeat_s).
+STANDING_REPEAT_MAX_S = 30.0
+#: One priority lower, for reminders.
+_LOWER = {"urgent": "high", "high": "normal", "normal": "low", "low": "low"}
 
 _WHAT = {
     "obstacle": "Obstacle",
@@ -70,6 +80,7 @@ class _Said:
     kind: str
     distance_m: float
     t_s: float
+    reminders: int = 0  # time-based repeats since it last came closer (or first appeared)
 
 
 class SpeechPolicy:
@@ -91,11 +102,18 @@ class SpeechPolicy:
             key = f"obstacles:{hz.sector}:{hz.kind}"
             present.add(key)
             prev = self._said.get(key)
-            due = (prev is None or now_s - prev.t_s >= self.cfg.speech_repeat_s
-                   or hz.distance_m <= prev.distance_m - REPEAT_CLOSER_M)
-            if not due:
-                continue
-            self._said[key] = _Said(hz.kind, hz.distance_m, now_s)
+            news = prev is None or hz.distance_m <= prev.distance_m - REPEAT_CLOSER_M
+            reminders = 0
+            if not news:
+                wait_s = min(self.cfg.speech_repeat_s * 2 ** prev.reminders, STANDING_REPEAT_MAX_S)
+                if now_s - prev.t_s < wait_s:
+                    continue
+                reminders = prev.reminders + 1
+                prio = _LOWER[prio]
+            # A reminder keeps the distance it was last news at: creeping closer by less than
+            # REPEAT_CLOSER_M per reminder must still add up to news.
+            said_m = hz.distance_m if news else prev.distance_m
+            self._said[key] = _Said(hz.kind, said_m, now_s, reminders)
             out.append(SpeechRequest(header, f"{self.source}-{next(self._ids)}", phrase(hz, prio == "urgent"), prio,
                                      "obstacle", key, self.cfg.speech_ttl_s, hz.bearing_deg,
                                      round(hz.distance_m, 2), self.source))

@@ -173,6 +173,30 @@ def test_speech_phrases_priorities_and_repeats():
     assert high[0].priority == "high" and not high[0].text.startswith("Stop")
 
 
+def test_a_hazard_the_user_waits_at_is_a_reminder_lower_and_less_often():
+    # Waiting at a kerb: "Stop. Step down ahead, very close." once, then reminders one priority
+    # lower (they do not cut off the crossing assistant) at 3, 6, 12 ... s apart; walking closer
+    # is news again, at full priority.
+    from services.obstacles.speech import STANDING_REPEAT_MAX_S
+
+    pol = SpeechPolicy(CFG)
+    hdr = header(0, "camera_front")
+    kerb = Hazard("ahead", "drop_off", 0.4, 0.0, -0.14, 0.5, 40)
+    said = []
+    for i in range(600):  # 60 s at 10 fps
+        said += [(i * 0.1, r.priority, r.text) for r in pol.requests([kerb], i * 0.1, hdr)]
+    assert said[0][1:] == ("urgent", "Stop. Step down ahead, very close.")
+    assert all(p == "high" and not t.startswith("Stop") for _, p, t in said[1:])
+    gaps = [round(b[0] - a[0], 1) for a, b in zip(said, said[1:])]
+    assert gaps[:3] == [CFG.speech_repeat_s, 2 * CFG.speech_repeat_s, 4 * CFG.speech_repeat_s]
+    assert max(gaps) <= STANDING_REPEAT_MAX_S + 0.1 and len(said) <= 6
+    # A wall creeping closer by 0.3 m between reminders is news once it adds up to 0.5 m.
+    wall = [Hazard("ahead", "obstacle", d, 0.0, 0.5, 0.9, 9) for d in (1.4, 1.1, 0.85)]
+    assert pol.requests([wall[0]], 100.0, hdr)[0].priority == "urgent"
+    assert pol.requests([wall[1]], 103.0, hdr)[0].priority == "high"  # a reminder (0.3 m closer)
+    assert pol.requests([wall[2]], 104.0, hdr)[0].priority == "urgent"  # 0.55 m closer than the news
+
+
 def test_curb_does_not_tilt_the_fitted_floor():
     # The lower street fills most of the view and the IMU is 2 deg off: a plane fitted across the
     # kerb would tilt between the two levels, turn the near floor into an "obstacle" and hide the

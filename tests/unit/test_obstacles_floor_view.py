@@ -170,6 +170,66 @@ def test_step_down_is_still_said_after_its_edge_went_below_the_view():
     assert not [h for h in res.hazards if h.kind == "drop_off"]
 
 
+def test_with_odometry_the_edge_below_the_view_comes_nearer_as_the_user_walks_and_stays_while_waiting():
+    # The same walk with odometry/pose: the held edge's distance is the last measured one less
+    # the distance walked ("Stop. Step down ahead, very close." at the kerb, not the 1.5-1.7 m
+    # where the view starts), it stays while the user waits at the kerb, and goes once they have
+    # stepped past it or turned away.
+    from services.obstacles.detector import DROP_HOLD_S
+
+    det = ObstacleDetector(CFG, D455_640, 1.6, calibrated=True)
+    scene = Scene(step_y_m=3.0, step_depth_m=0.14)
+    frame_ns = 33_333_333
+    k, y = 0, 0.6
+
+    def frame(T, walked_m, heading_deg=0.0):
+        nonlocal k
+        stamp = k * frame_ns
+        det.travel.on_pose(stamp, walked_m, heading_deg, True)
+        k += 1
+        return det.process(render_depth(scene, T), stamp, attitude(T))
+
+    errors = []
+    while y < 2.65:  # edge 2.4 m -> 0.35 m ahead (the toes at the kerb)
+        T = camera_pose(0, y, 1.6, 0, 12.0, 1.0)
+        r = frame(T, y - 0.6)
+        drops = [h for h in r.hazards if h.kind == "drop_off" and h.sector == "ahead"]
+        if 3.0 - y < 1.5:
+            assert drops and "below the view" in r.detail
+            errors.append(drops[0].distance_m - (3.0 - y))
+        y += 1.2 * frame_ns * 1e-9
+    assert errors and max(errors) < 0.15 and min(errors) > -0.3, errors  # never much farther than it is
+    # Waiting at the kerb (odometry: standing), far longer than the hold without odometry.
+    for _ in range(int((DROP_HOLD_S + 3.0) / (frame_ns * 1e-9))):
+        r = frame(T, y - 0.6)
+    drops = [h for h in r.hazards if h.kind == "drop_off" and h.sector == "ahead"]
+    assert drops and drops[0].distance_m < 0.5 and r.status == "floor_not_in_view"
+    # Turned away (90 deg, still looking at the lower ground): no longer ahead.
+    for _ in range(5):
+        r = frame(T, y - 0.6, 90.0)
+    assert not [h for h in r.hazards if h.kind == "drop_off"]
+
+
+def test_travel_uses_odometry_when_fresh_and_a_brisk_pace_otherwise():
+    from services.obstacles.motion import ASSUMED_WALKING_SPEED_MPS, Travel
+
+    tr = Travel()
+    s = 1_000_000_000
+    for i in range(11):  # 1 s at 0.8 m/s, turning 2 deg per pose
+        tr.on_pose(s + i * 100_000_000, 0.08 * i, 2.0 * i, True)
+    m = tr.since(s + 200_000_000, s + 1_000_000_000)
+    assert m.source == "odometry" and m.walked_m == pytest.approx(0.64) and m.turned_deg == pytest.approx(16.0)
+    # Poses stopped (link cut): the time since the sighting at the assumed pace.
+    m = tr.since(s + 200_000_000, s + 3_000_000_000)
+    assert m.source == "assumed" and m.walked_m == pytest.approx(2.8 * ASSUMED_WALKING_SPEED_MPS)
+    # A sighting older than the poses kept: not comparable, assumed.
+    assert tr.since(s - 1_000_000_000, s + 1_000_000_000).source == "assumed"
+    # Odometry restarted (walked distance from 0 again) and invalid poses: old samples dropped.
+    tr.on_pose(s + 1_100_000_000, 0.0, 0.0, True)
+    tr.on_pose(s + 1_200_000_000, 5.0, 0.0, False)
+    assert tr.since(s + 500_000_000, s + 1_150_000_000).source == "assumed"
+
+
 def test_uncalibrated_walk_to_a_kerb_does_not_adopt_the_road_seen_beyond_it():
     # Uncalibrated, walking up to a 13 cm kerb at 10 fps, then waiting at it looking at the road:
     # the edge goes below the view and the road is the only ground in view, a plane 13 cm lower.

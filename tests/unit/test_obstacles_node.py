@@ -161,3 +161,29 @@ def test_stale_stored_calibration_is_said_not_kept_silently(tmp_path, caplog):
     assert any("may be stale" in r.getMessage() for r in caplog.records)
     assert node.heartbeat.state == "degraded" and "stale" in node.heartbeat.detail
     node.stop()
+
+
+def test_walking_up_to_a_kerb_with_odometry_says_stop_at_the_kerb(rig):
+    # odometry/pose on the bus: the kerb's edge leaves the view ~1.6 m before it; the node carries
+    # it over by the distance walked, so "Stop. Step down ahead" comes before the user is at the
+    # edge (urgent below 1.5 m) and the distance said at the kerb is the real one, not 1.5 m.
+    from schemas.messages import Odometry
+
+    node, feeder, got = rig
+    scene = Scene(step_y_m=3.0, step_depth_m=0.14)
+    y, k = 0.6, 0
+    while y < 2.65:
+        T = camera_pose(0, y, 1.6, 0, 12.0, 1.0)
+        stamp = 1_000_000_000 + k * FRAME_NS
+        feeder.publish("odometry/pose", Odometry(header(k, "odometry", stamp), [0.0, y - 0.6, 0.0], [0, 0, 0, 1],
+                                                 y - 0.6, 0.0, "sim", "", 1.0, True))
+        feed(node, feeder, render_depth(scene, T), T, k)
+        k += 1
+        y += 1.2 * FRAME_NS * 1e-9
+    assert node.counters["poses"] == k
+    last = got["obstacles/hazards"][-1]
+    drop = [h for h in last.hazards if h.sector == "ahead" and h.kind == "drop_off"]
+    assert drop and drop[0].distance_m < 0.6, last  # the edge is 0.35 m ahead
+    urgent = [r for r in got["voice/request"] if r.priority == "urgent" and r.key == "obstacles:ahead:drop_off"]
+    assert urgent and urgent[-1].text.startswith("Stop. Step down ahead")
+    assert urgent[-1].magnitude <= node.cfg.urgent_distance_m
