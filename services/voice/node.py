@@ -43,6 +43,10 @@ from wayguide.node import Heartbeat, StopFlag, entry_point, header, run_forever
 log = logging.getLogger(__name__)
 
 SERVICE = "voice"
+#: How urgent "obstacle detection: <status>" is. Not seeing the floor comes from where the user
+#: looks (standing at a kerb looking at the road, or at the horizon): a hint, said after the
+#: crossing assistant's decisions. Blind depth, a lost IMU and the rest are faults: high.
+DEGRADED_PRIORITY = {"floor_not_in_view": "normal"}
 #: How urgent "<service> stopped" is: without obstacle detection or the camera the user walks
 #: blind, so that cuts in at once; the crossing assistant matters at a kerb; odometry least.
 WATCHDOG_PRIORITY = {"obstacles": "urgent", "capture": "urgent", "crossroad": "high", "odometry": "normal"}
@@ -363,7 +367,7 @@ class VoiceNode:
         held = time.monotonic() - since
         if status != "ok" and held >= self.cfg.degraded_after_s and not self._degraded_said:
             self._degraded_said = True
-            self.say(self.phrases.service_degraded("obstacles", status), "high", "degraded",
+            self.say(self.phrases.service_degraded("obstacles", status), DEGRADED_PRIORITY.get(status, "high"), "degraded",
                      "degraded:obstacles", self.cfg.watchdog_ttl_s)
         elif status == "ok" and self._degraded_said:
             self._degraded_said = False

@@ -225,6 +225,7 @@ def test_travel_uses_odometry_when_fresh_and_a_brisk_pace_otherwise():
     # A sighting older than the poses kept: not comparable, assumed.
     assert tr.since(s - 1_000_000_000, s + 1_000_000_000).source == "assumed"
     # Odometry restarted (walked distance from 0 again) and invalid poses: old samples dropped.
+    tr.on_pose(s + 1_050_000_000, 2.0, 0.0, True)
     tr.on_pose(s + 1_100_000_000, 0.0, 0.0, True)
     tr.on_pose(s + 1_200_000_000, 5.0, 0.0, False)
     assert tr.since(s + 500_000_000, s + 1_150_000_000).source == "assumed"
@@ -265,3 +266,22 @@ def test_uncalibrated_walk_to_a_kerb_does_not_adopt_the_road_seen_beyond_it():
         res = feed(T, depth)
     assert runner.online.calibrated and runner.online.height_m == pytest.approx(1.6, abs=0.02)
     assert res.status == "ok" and res.hazards == []
+
+
+def test_travel_takes_small_steps_back_of_the_walked_distance_and_extrapolates_at_the_measured_speed():
+    from services.obstacles.motion import Travel
+
+    tr = Travel()
+    s = 1_000_000_000
+    for i, d in enumerate([0.0, 0.1, 0.2, 0.3, 0.25, 0.3]):  # the chord meter steps back 5 cm
+        tr.on_pose(s + i * 100_000_000, d, 0.0, True)
+    m = tr.since(s, s + 500_000_000)
+    assert m.source == "odometry" and m.walked_m == pytest.approx(0.3)
+    # Standing for a while, then a frame whose own pose is not in yet: no made-up walk.
+    for i in range(6, 12):
+        tr.on_pose(s + i * 100_000_000, 0.3, 0.0, True)
+    assert tr.since(s, s + 1_200_000_000).walked_m == pytest.approx(0.3)
+    # Walking at 1 m/s: the 0.1 s past the newest pose adds 0.1 m.
+    for i in range(12, 18):
+        tr.on_pose(s + i * 100_000_000, 0.3 + 0.1 * (i - 11), 0.0, True)
+    assert tr.since(s, s + 1_800_000_000).walked_m == pytest.approx(0.9 + 0.1, abs=0.02)

@@ -152,6 +152,7 @@ def test_hazard_tone_and_degraded_sensing(h):
         time.sleep(0.03)
     ev = h.wait(lambda e: e.category == "degraded" and e.event == "started")
     assert ev.text == "Warning: obstacle detection: cannot see the floor."
+    assert ev.priority == "normal"  # where the user looks, not a fault: after the crossing decisions
 
 
 def test_crossing_unknown_earcon(h):
