@@ -58,10 +58,10 @@ def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
     import cv2
 
     cv2.setNumThreads(1)  # the target is "one core": OpenCV's own threads would blur that
-    scenario, seed, duration, methods, params = job
+    scenario, seed, duration, methods, params, overrides = job
     t0 = time.time()
     src = SimulatedWalk(scenario, seed, duration, **params)
-    cfg = OdometryConfig()
+    cfg = OdometryConfig(**overrides)
     odos = {m: Odometer(src.intrinsics, cfg, m) for m in methods}
     poses = {m: [] for m in methods}
     ms = {m: [] for m in methods}
@@ -109,13 +109,32 @@ def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
     return {"walk": f"{scenario}:{seed}", "rows": rows}
 
 
-def slambook() -> dict:
+def parse_overrides(items: list[str]) -> dict:
+    """``name=value`` pairs into OdometryConfig fields, typed like the field's default."""
+    import dataclasses
+
+    from wayguide.errors import ConfigError
+
+    fields = {f.name: f for f in dataclasses.fields(OdometryConfig)}
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or name not in fields:
+            raise ConfigError(f"--set: expected NAME=VALUE with NAME an [odometry] setting, got {item!r}")
+        kind = type(getattr(OdometryConfig(), name))
+        out[name] = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
+    OdometryConfig(**out).validate()
+    return out
+
+
+def slambook(overrides: dict | None = None) -> dict:
+    overrides = overrides or {}
     from services.odometry.inputs import TumFolder
 
     folder = Path(__import__("os").environ.get("WAYGUIDE_SHARED_DIR", REPO.parent / "shared")) / "data/rgbd/slambook2-ch5"
     out = {}
     for m in ("auto", "flow"):
-        res = run(TumFolder(folder), OdometryConfig(), m)
+        res = run(TumFolder(folder), OdometryConfig(**overrides), m)
         out[m] = {k: res["summary"][k] for k in ("pairs", "rpe_trans_m", "rpe_rot_deg", "rpe_trans_max_m",
                                                    "rpe_rot_max_deg", "ate_m", "ms_per_frame_median")}
     return out
@@ -137,11 +156,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--methods", default=",".join(METHODS), help="subset of the methods (fresh-seed checks)")
     p.add_argument("--no-slambook", action="store_true", help="skip the real slambook2 pairs")
     p.add_argument("--out", default=str(REPO / "results" / "odometry.json"))
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override an [odometry] setting (sweeps on the tuning seeds); in the effective config")
     args = p.parse_args(argv)
+    overrides = parse_overrides(args.set)
     methods = tuple(m for m in METHODS if m in args.methods.split(","))
     seeds = [int(s) for s in args.seeds.split(",")]
     chosen = [w for w in WALKS if w[0] in args.walks.split(",")]
-    jobs = [(name, seeds[i % len(seeds)], QUICK_DURATION_S if args.quick else dur, methods, params)
+    jobs = [(name, seeds[i % len(seeds)], QUICK_DURATION_S if args.quick else dur, methods, params, overrides)
             for i, (name, dur, params) in enumerate(chosen)]
     print(f"odometry bench: {len(jobs)} walks {[f'{a}:{b}' for a, b, *_ in jobs]}, methods {list(methods)}", flush=True)
     t0 = time.time()
@@ -193,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                 [("method", "method", ""), ("distance_error_pct_max", "dist_err_%", ".2f"),
                  ("drift_pct_max", "drift_%", ".2f"), ("drift_2d_pct_max", "drift2d_%", ".2f"),
                  ("ms_per_frame_median", "ms_med", ".1f"), ("ms_per_frame_p99_max", "ms_p99", ".1f")]))
-    sb = {} if args.no_slambook else slambook()
+    sb = {} if args.no_slambook else slambook(overrides)
     if sb:
         print("\nslambook2-ch5 (real Kinect-style frames, 0.2-0.7 m / up to 25 deg apart), RPE per consecutive pair:")
         print(table([{"pair": p_["pair"], "auto_m": p_["trans_m"], "auto_deg": p_["rot_deg"],
@@ -201,13 +223,13 @@ def main(argv: list[str] | None = None) -> int:
                      for p_, q in zip(sb["auto"]["pairs"], sb["flow"]["pairs"])],
                     [("pair", "pair", ""), ("auto_m", "auto_m", ".4f"), ("auto_deg", "auto_deg", ".3f"),
                      ("flow_m", "flow_m", ".4f"), ("flow_deg", "flow_deg", ".3f")]))
-    result = {"seeds": seeds, "partial": False, "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
+    result = {"seeds": seeds, "partial": False, "overrides": overrides, "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
               "walks": rows, "summary": summary, "slambook2": sb, "wall_s": time.time() - t0,
               "note": "ms per frame measured on a shared 2-core machine with other jobs running: indicative"}
     out.write_text(json.dumps(result, indent=2, default=float) + "\n")
     from wayguide.config import effective_path_for, write_effective
 
-    write_effective(effective_path_for(out), {"odometry": OdometryConfig()})
+    write_effective(effective_path_for(out), {"odometry": OdometryConfig(**overrides)})
     print(f"\nwrote {out} ({time.time() - t0:.0f} s)")
     return 0
 

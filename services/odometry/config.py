@@ -34,6 +34,13 @@ class OdometryConfig:
     orb_ratio: float = 0.8
     paper_factor: float = 1.0  # the paper's calibration factor of its distance relation
     refine_depth: bool = True  # add the depth of matched points in the new frame to the PnP refinement
+    #: Weight of each dense point-to-plane term (dense.py) against a tracked corner's in the
+    #: refinement; 0 = corners only. ~4800 surface points at 0.1 weigh like ~480 corners.
+    dense_weight: float = 0.1
+    #: ... used only when fewer corners than this hold the pose (wide baselines, a turn, a blank
+    #: view): with more, the corners alone do as well on the simulated walks (tuning seeds
+    #: 100-104: drift 0.44-0.96 % either way) at half the cost (+13 ms per frame).
+    dense_below_inliers: int = 80
 
     # --- method 1: X-shape ----------------------------------------------------------------
     xshape_points: int = 41  # samples per diagonal of the X
@@ -61,6 +68,8 @@ class OdometryConfig:
     mask_every_n: int = 3  # node: publish the dynamic mask every n frames
 
     def validate(self) -> None:
+        if self.dense_weight < 0:
+            raise ConfigError(f"config [odometry].dense_weight: expected >= 0, got {self.dense_weight}")
         if self.method not in METHODS:
             raise ConfigError(f"config [odometry].method: expected one of {list(METHODS)}, got {self.method!r}")
         if not 0 < self.min_depth_m < self.max_depth_m:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from services.odometry import dense as dn
 from services.odometry import pose as se3
 from services.odometry.config import OdometryConfig
 from services.odometry.inputs import Intrinsics
@@ -43,11 +44,15 @@ EDGE_DEPTH_SPREAD = 0.05
 #: Huber threshold (in sigmas) of the refinement.
 HUBER_K = 1.5
 REFINE_ITERATIONS = 4
+#: With the dense terms: enough for their association gate to shrink to its minimum (dense.py).
+DENSE_ITERATIONS = 6
 #: The paper's relation needs a pixel some way off the principal row: closer rows give ratios of noise.
 PAPER_MIN_OFFSET_PX = 25.0
 #: RANSAC iterations / confidence of PnP.
 RANSAC_ITERATIONS = 200
 RANSAC_CONFIDENCE = 0.999
+#: Fewer reference surface points than this (a blank view, no depth): no dense terms.
+DENSE_MIN_POINTS = 200
 #: Confidence reaches 1 at this many inliers.
 FULL_CONFIDENCE_INLIERS = 80
 
@@ -113,16 +118,19 @@ def pnp_ransac(P: np.ndarray, p: np.ndarray, intr: Intrinsics, reproj_px: float,
 
 
 def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.ndarray, intr: Intrinsics,
-                      iterations: int = REFINE_ITERATIONS) -> np.ndarray:
+                      iterations: int = REFINE_ITERATIONS, dense: tuple | None = None) -> np.ndarray:
     """Gauss-Newton on reprojection (px) + depth measured now at the track (m), Huber-weighted.
 
-    ``z_now`` is 0 where the new frame has no depth at the track.
+    ``z_now`` is 0 where the new frame has no depth at the track. ``dense``: (reference points,
+    current :class:`dense.Surface`, weight) adds point-to-plane terms of the two depth images.
     """
+    if dense is not None:
+        iterations = max(iterations, DENSE_ITERATIONS)
     T = T.copy()
     fx, fy = intr.fx, intr.fy
     has_z = z_now > 0
     sig_z = depth_sigma_m(np.where(has_z, z_now, 1.0))
-    for _ in range(iterations):
+    for it in range(iterations):
         X = P @ T[:3, :3].T + T[:3, 3]
         x, y, z = X[:, 0], X[:, 1], np.maximum(X[:, 2], 1e-6)
         uv = np.column_stack([fx * x / z + intr.cx, fy * y / z + intr.cy])
@@ -146,6 +154,12 @@ def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.nda
         J = np.concatenate([J_uv.reshape(-1, 6), J_z])
         a = np.abs(res)
         w = np.where(a <= HUBER_K, 1.0, HUBER_K / np.maximum(a, 1e-12))
+        if dense is not None:
+            src, surf, weight = dense
+            r_d, J_d = dn.point_to_plane(T, src, surf, dn.gate_m(it), DEPTH_SIGMA_A_M, DEPTH_SIGMA_B_PER_M)
+            a_d = np.abs(r_d)
+            res, J = np.concatenate([res, r_d]), np.concatenate([J, J_d])
+            w = np.concatenate([w, weight * np.where(a_d <= HUBER_K, 1.0, HUBER_K / np.maximum(a_d, 1e-12))])
         H = J.T @ (J * w[:, None])
         g = J.T @ (w * res)
         try:
@@ -153,7 +167,7 @@ def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.nda
         except np.linalg.LinAlgError:
             break
         T = se3.exp_se3(dx) @ T
-        if np.linalg.norm(dx) < 1e-7:
+        if np.linalg.norm(dx) < 1e-7 and (dense is None or dn.gate_m(it) == dn.GATE_MIN_M):
             break
     return T
 
@@ -190,6 +204,7 @@ class FlowOdometry:
         self.kf_uv = np.zeros((0, 2), np.float32)  # where each track was first seen
         self.tracks = np.zeros((0, 2), np.float32)  # where each track is in the previous frame
         self.kf_count = 0
+        self.kf_src: np.ndarray | None = None
         self.kf_stamp_ns = 0
         self.T_kf_prev = np.eye(4)
         self.R_kf_prev_gyro = np.eye(3)
@@ -219,6 +234,8 @@ class FlowOdometry:
         self.kf_uv = pts[ok].copy()
         self.kf_P = backproject(pts[ok], z[ok], self.intr)
         self.kf_count = int(ok.sum())
+        self.kf_src = (dn.source_points(depth, self.intr, self.cfg.min_depth_m, self.cfg.max_depth_m)
+                       if self.cfg.dense_weight > 0 else None)
         self.kf_stamp_ns = stamp_ns
         self.T_kf_prev = np.eye(4)
         self.R_kf_prev_gyro = np.eye(3)
@@ -319,7 +336,8 @@ class FlowOdometry:
         if inl.sum() < cfg.min_inliers:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "too few static points (dynamic scene)")
         if cfg.refine_depth:
-            T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr)
+            T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr,
+                                         dense=self._dense(self.kf_src, depth_m, int(inl.sum())))
         T_kf_cur = se3.inv(T_cur_kf)
         T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
         self.T_kf_prev = T_kf_cur
@@ -331,6 +349,14 @@ class FlowOdometry:
         self._keep(tracked, keep)
         n_inl = int(inl.sum())
         return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers)
+
+    def _dense(self, src: np.ndarray | None, depth_m: np.ndarray, corners: int) -> tuple | None:
+        """The dense terms' inputs for refine_with_depth (None: off, enough corners, or too
+        little depth)."""
+        cfg = self.cfg
+        if cfg.dense_weight <= 0 or corners >= cfg.dense_below_inliers or src is None or len(src) < DENSE_MIN_POINTS:
+            return None
+        return src, dn.surface(depth_m, self.intr, cfg.min_depth_m, cfg.max_depth_m), cfg.dense_weight
 
     def _orb_step(self, gray, depth_m, dt_s) -> FlowResult | None:
         """Descriptor matching previous -> current frame when flow has lost the track."""
@@ -355,7 +381,10 @@ class FlowOdometry:
             return None
         if cfg.refine_depth:
             z1 = sample_depth(depth_m, p1[ok], cfg.min_depth_m, cfg.max_depth_m)
-            T_cur_prev = refine_with_depth(T_cur_prev, P[inl], p1[ok][inl], z1[inl], self.intr)
+            src = (dn.source_points(self.prev_depth, self.intr, cfg.min_depth_m, cfg.max_depth_m)
+                   if cfg.dense_weight > 0 and inl.sum() < cfg.dense_below_inliers else None)
+            T_cur_prev = refine_with_depth(T_cur_prev, P[inl], p1[ok][inl], z1[inl], self.intr,
+                                           dense=self._dense(src, depth_m, int(inl.sum())))
         n_inl = int(inl.sum())
         # a fallback result is less certain than a tracked one (weaker geometry, wider baseline)
         conf = 0.8 * self._confidence(n_inl, int(ok.sum()))

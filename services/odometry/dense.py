@@ -1,0 +1,125 @@
+"""Dense point-to-plane terms for the pose refinement (pure numpy; no I/O).
+
+The tracked corners constrain a frame's motion through their pixels (and their depth); on wide
+baselines few survive (slambook2's pairs: 20-40 inliers of 1000 descriptors) and the pose they
+give is a few centimetres off. The depth images themselves hold thousands of surface points:
+each point of the reference frame, moved by the pose, should lie on the surface the current frame
+measures where it projects (projective association, as in KinectFusion's ICP). Added to the
+corner terms, with a robust weight, they pull the translation and the small rotations onto the
+walls and the floor.
+
+Sampling: the reference every :data:`SOURCE_STEP_PX` pixels, the current frame's surface on a grid
+every :data:`TARGET_STEP_PX` pixels (normals from its neighbours, skipped across depth edges).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Reference points every this many pixels (80 x 60 = 4800 at 640 x 480).
+SOURCE_STEP_PX = 8
+#: The current surface on a grid every this many pixels (160 x 120 at 640 x 480).
+TARGET_STEP_PX = 4
+#: Point-to-plane model error on top of the depth noise: the target grid's spacing on a slanted
+#: surface and the normals' error (1 cm at 2 m with a 4 px grid).
+PLANE_SIGMA_M = 0.01
+#: A neighbour this much farther (relative) than the point is across a depth edge: no normal.
+EDGE_RATIO = 0.1
+#: Association gate: the first iteration takes pairs up to this far apart ...
+GATE_START_M = 0.10
+#: ... each next one this fraction of the last, down to :data:`GATE_MIN_M`.
+GATE_SHRINK = 0.6
+GATE_MIN_M = 0.02
+#: A pair is also no farther apart along the surface than this many target grid spacings (the
+#: point falls between grid points; on a slanted floor seen at a glance they are farther apart).
+SPACINGS_ALONG = 3.0
+
+
+@dataclass
+class Surface:
+    """The current frame's depth as points and normals on a coarse grid."""
+
+    points: np.ndarray  # (h, w, 3) camera frame, metres
+    normals: np.ndarray  # (h, w, 3) unit, towards the camera
+    ok: np.ndarray  # (h, w) bool: a point with a normal
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+def _grid_points(depth_m: np.ndarray, intr, step: int, min_m: float, max_m: float) -> np.ndarray:
+    h, w = depth_m.shape
+    v, u = np.mgrid[step // 2:h:step, step // 2:w:step]
+    z = depth_m[v, u].astype(np.float64)
+    z = np.where((z >= min_m) & (z <= max_m), z, 0.0)
+    x = (u - intr.cx) / intr.fx * z
+    y = (v - intr.cy) / intr.fy * z
+    return np.dstack([x, y, z])
+
+
+def source_points(depth_m: np.ndarray, intr, min_m: float, max_m: float) -> np.ndarray:
+    """(n, 3) points of the reference frame with valid depth."""
+    C = _grid_points(depth_m, intr, SOURCE_STEP_PX, min_m, max_m).reshape(-1, 3)
+    return C[C[:, 2] > 0]
+
+
+def _same(za: np.ndarray, zb: np.ndarray) -> np.ndarray:
+    return (za > 0) & (zb > 0) & (np.abs(za - zb) <= EDGE_RATIO * np.maximum(za, zb))
+
+
+def surface(depth_m: np.ndarray, intr, min_m: float, max_m: float) -> Surface:
+    s = TARGET_STEP_PX
+    C = _grid_points(depth_m, intr, s, min_m, max_m)
+    z = C[..., 2]
+    dx = np.zeros_like(C)
+    dy = np.zeros_like(C)
+    dx[:, 1:-1] = C[:, 2:] - C[:, :-2]
+    dy[1:-1] = C[2:] - C[:-2]
+    ok = np.zeros(z.shape, bool)
+    # both neighbours in a row and in a column valid and on the same surface (no depth edge)
+    ok[1:-1, 1:-1] = (z[1:-1, 1:-1] > 0) & _same(z[1:-1, 2:], z[1:-1, :-2]) & _same(z[2:, 1:-1], z[:-2, 1:-1])
+    n = np.cross(dx, dy)
+    norm = np.linalg.norm(n, axis=2)
+    ok &= norm > 0
+    n = n / np.maximum(norm, 1e-12)[..., None]
+    n = np.where((np.sum(n * C, axis=2) > 0)[..., None], -n, n)  # face the camera
+    return Surface(C, n, ok, intr.fx / s, intr.fy / s, (intr.cx - s // 2) / s, (intr.cy - s // 2) / s)
+
+
+def gate_m(iteration: int) -> float:
+    return max(GATE_MIN_M, GATE_START_M * GATE_SHRINK ** iteration)
+
+
+def depth_sigma_m(z: np.ndarray, a_m: float, b_per_m: float) -> np.ndarray:
+    return a_m + b_per_m * z * z
+
+
+def point_to_plane(T_cur_ref: np.ndarray, src: np.ndarray, surf: Surface, gate: float,
+                   sigma_a_m: float, sigma_b_per_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened residuals (n,) and Jacobians (n, 6) for a left perturbation [rho, phi] of T."""
+    X = src @ T_cur_ref[:3, :3].T + T_cur_ref[:3, 3]
+    z = X[:, 2]
+    front = z > 1e-3
+    zs = np.where(front, z, 1.0)
+    u = np.rint(surf.fx * X[:, 0] / zs + surf.cx).astype(np.int64)
+    v = np.rint(surf.fy * X[:, 1] / zs + surf.cy).astype(np.int64)
+    h, w = surf.ok.shape
+    inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    idx = np.flatnonzero(inside)
+    uu, vv = u[idx], v[idx]
+    has = surf.ok[vv, uu]
+    idx, uu, vv = idx[has], uu[has], vv[has]
+    Q, N, Xs = surf.points[vv, uu], surf.normals[vv, uu], X[idx]
+    dist = np.sum((Xs - Q) * N, axis=1)
+    spacing = Q[:, 2] / surf.fx  # metres between grid points at that depth
+    near = (np.abs(dist) < gate) & (np.linalg.norm(Xs - Q, axis=1) < gate + SPACINGS_ALONG * spacing)
+    Q, N, Xs, dist = Q[near], N[near], Xs[near], dist[near]
+    if len(Xs) == 0:
+        return np.zeros(0), np.zeros((0, 6))
+    sig = np.sqrt(depth_sigma_m(Q[:, 2], sigma_a_m, sigma_b_per_m) ** 2 + PLANE_SIGMA_M ** 2)
+    r = dist / sig
+    J = np.hstack([N, np.cross(Xs, N)]) / sig[:, None]
+    return r, J
