@@ -51,6 +51,10 @@ PAPER_MIN_OFFSET_PX = 25.0
 #: RANSAC iterations / confidence of PnP.
 RANSAC_ITERATIONS = 200
 RANSAC_CONFIDENCE = 0.999
+#: PnP-RANSAC draws from OpenCV's process-wide generator: seeded before every call, the same
+#: frames give the same pose whatever else ran in the process (benchmarks differed by 1 % drift
+#: between runs of one walk without it).
+RANSAC_SEED = 20261213
 #: Fewer reference surface points than this (a blank view, no depth): no dense terms.
 DENSE_MIN_POINTS = 200
 #: Confidence reaches 1 at this many inliers.
@@ -102,6 +106,7 @@ def pnp_ransac(P: np.ndarray, p: np.ndarray, intr: Intrinsics, reproj_px: float,
     if len(P) < 6:
         return None, np.zeros(len(P), bool)
     K = intr.K()
+    cv2.setRNGSeed(RANSAC_SEED)
     ok, rvec, tvec, inl = cv2.solvePnPRansac(P.astype(np.float64), p.astype(np.float64), K, None,
                                              iterationsCount=RANSAC_ITERATIONS, reprojectionError=reproj_px,
                                              confidence=RANSAC_CONFIDENCE, flags=cv2.SOLVEPNP_SQPNP)

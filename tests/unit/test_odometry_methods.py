@@ -136,3 +136,20 @@ def test_xshape_wall_forward_and_rejections():
     _, dc = Scene(room(), intr).render(np.eye(4))
     r = XShapeOdometry(intr, OdometryConfig()).step(dc, 0)
     assert not r.ok and r.wall is None
+
+
+def test_pnp_ransac_gives_the_same_pose_whatever_drew_from_opencvs_generator(corridor):
+    import cv2
+
+    intr, scene = corridor
+    T1 = _motion(forward_m=0.3, yaw_deg=6.0)
+    c0, d0 = scene.render(np.eye(4))
+    c1, d1 = scene.render(T1)
+    poses = []
+    for draws in (0, 7):
+        cv2.setRNGSeed(draws)
+        cv2.randu(np.zeros(draws + 1), 0, 1)  # something else in the process used the generator
+        fo = FlowOdometry(intr, OdometryConfig())
+        fo.step(c0, d0, 0)
+        poses.append(fo.step(c1, d1, FRAME_NS).T_prev_cur)
+    assert np.array_equal(poses[0], poses[1])
