@@ -127,6 +127,25 @@ def parse_overrides(items: list[str]) -> dict:
     return out
 
 
+def parse_sim_params(items: list[str]) -> dict:
+    """``name=value`` pairs into simulator parameters (SimParams fields, typed like their default)."""
+    import dataclasses
+
+    from services.capture.sim.simulator import SimParams
+    from wayguide.errors import ConfigError
+
+    defaults = SimParams()
+    names = {f.name for f in dataclasses.fields(SimParams)}
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or name not in names:
+            raise ConfigError(f"--sim: expected NAME=VALUE with NAME a simulator parameter, got {item!r}")
+        kind = type(getattr(defaults, name))
+        out[name] = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
+    return out
+
+
 def slambook(overrides: dict | None = None) -> dict:
     overrides = overrides or {}
     from services.odometry.inputs import TumFolder
@@ -156,14 +175,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--methods", default=",".join(METHODS), help="subset of the methods (fresh-seed checks)")
     p.add_argument("--no-slambook", action="store_true", help="skip the real slambook2 pairs")
     p.add_argument("--out", default=str(REPO / "results" / "odometry.json"))
+    p.add_argument("--sim", action="append", default=[], metavar="NAME=VALUE",
+                   help="a simulator parameter for every walk (sensitivity: e.g. calib_error_frac=0)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override an [odometry] setting (sweeps on the tuning seeds); in the effective config")
     args = p.parse_args(argv)
     overrides = parse_overrides(args.set)
+    sim_params = parse_sim_params(args.sim)
     methods = tuple(m for m in METHODS if m in args.methods.split(","))
     seeds = [int(s) for s in args.seeds.split(",")]
     chosen = [w for w in WALKS if w[0] in args.walks.split(",")]
-    jobs = [(name, seeds[i % len(seeds)], QUICK_DURATION_S if args.quick else dur, methods, params, overrides)
+    jobs = [(name, seeds[i % len(seeds)], QUICK_DURATION_S if args.quick else dur, methods, {**params, **sim_params},
+             overrides)
             for i, (name, dur, params) in enumerate(chosen)]
     print(f"odometry bench: {len(jobs)} walks {[f'{a}:{b}' for a, b, *_ in jobs]}, methods {list(methods)}", flush=True)
     t0 = time.time()
@@ -223,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
                      for p_, q in zip(sb["auto"]["pairs"], sb["flow"]["pairs"])],
                     [("pair", "pair", ""), ("auto_m", "auto_m", ".4f"), ("auto_deg", "auto_deg", ".3f"),
                      ("flow_m", "flow_m", ".4f"), ("flow_deg", "flow_deg", ".3f")]))
-    result = {"seeds": seeds, "partial": False, "overrides": overrides, "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
+    result = {"seeds": seeds, "partial": False, "overrides": overrides, "sim_params": sim_params, "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
               "walks": rows, "summary": summary, "slambook2": sb, "wall_s": time.time() - t0,
               "note": "ms per frame measured on a shared 2-core machine with other jobs running: indicative"}
     out.write_text(json.dumps(result, indent=2, default=float) + "\n")

@@ -23,7 +23,10 @@ class VoiceConfig:
     rate_wpm: int = 175  # espeak-ng words per minute (its default; faster is harder to follow)
     cooldown_s: float = DEFAULT_COOLDOWN_S
     max_pending: int = DEFAULT_MAX_PENDING
-    preempt_from: str = "urgent"  # this priority and above cut off anything less urgent
+    #: This priority and above cut off anything less urgent: "high" (crossing decisions, hazards
+    #: ahead) does not wait for a "normal" hint to finish ("cannot see the floor" held "Cross now"
+    #: back 3 s at a kerb, past its ttl); "urgent" = only stop warnings cut in.
+    preempt_from: str = "high"
     output: str = "auto"  # auto | device | wav | null
     output_dir: str = "out/voice"
     realtime: bool = True  # wav/null sinks pace to real time (as a speaker would)
