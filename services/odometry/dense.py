@@ -20,6 +20,9 @@ import numpy as np
 
 #: Reference points every this many pixels (80 x 60 = 4800 at 640 x 480).
 SOURCE_STEP_PX = 8
+#: A reference point's pixel neighbours agree with it within this fraction of its depth (the
+#: depth noise is ~1.5 % at 6 m; a flying pixel between a façade and what is behind is off by more).
+SOURCE_FLAT_RATIO = 0.03
 #: The current surface on a grid every this many pixels (160 x 120 at 640 x 480).
 TARGET_STEP_PX = 4
 #: Point-to-plane model error on top of the depth noise: the target grid's spacing on a slanted
@@ -61,9 +64,23 @@ def _grid_points(depth_m: np.ndarray, intr, step: int, min_m: float, max_m: floa
 
 
 def source_points(depth_m: np.ndarray, intr, min_m: float, max_m: float) -> np.ndarray:
-    """(n, 3) points of the reference frame with valid depth."""
-    C = _grid_points(depth_m, intr, SOURCE_STEP_PX, min_m, max_m).reshape(-1, 3)
-    return C[C[:, 2] > 0]
+    """(n, 3) points of the reference frame with valid depth, off depth edges.
+
+    A point whose four pixel neighbours do not all agree with it within :data:`SOURCE_FLAT_RATIO`
+    is dropped: at a depth edge a D455 gives "flying pixels" between the foreground and the
+    background, points in mid-air that pulled the pose (street, seed 2: the yaw error grew 3x
+    faster with them in the dense terms).
+    """
+    h, w = depth_m.shape
+    s = SOURCE_STEP_PX
+    v, u = np.mgrid[s // 2:h - 1:s, s // 2:w - 1:s]
+    z = depth_m[v, u].astype(np.float64)
+    flat = (z >= min_m) & (z <= max_m)
+    for dv, du in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        zn = depth_m[np.clip(v + dv, 0, h - 1), np.clip(u + du, 0, w - 1)]
+        flat &= np.abs(zn - z) <= SOURCE_FLAT_RATIO * z
+    z, u, v = z[flat], u[flat], v[flat]
+    return np.column_stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z])
 
 
 def _same(za: np.ndarray, zb: np.ndarray) -> np.ndarray:

@@ -88,3 +88,18 @@ def test_dense_terms_improve_a_pose_from_a_few_noisy_corners():
     T = refine_with_depth(start, np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0), intr, dense=dense)
     t, r = se3.relative_error(np.eye(4), se3.inv(T), np.eye(4), T1)
     assert t < 0.002 and r < 0.05
+
+
+def test_flying_pixels_at_depth_edges_are_not_reference_points():
+    # A D455 puts some pixels of a depth edge between the foreground and the background: points
+    # in mid-air. On a flat wall every grid point is kept; a mid-air pixel on an edge is not.
+    intr = default_intrinsics(320, 240)
+    d = np.full((240, 320), 3.0, np.float32)
+    s = dn.SOURCE_STEP_PX
+    assert len(dn.source_points(d, intr, 0.2, 15.0)) == len(range(s // 2, 239, s)) * len(range(s // 2, 319, s))
+    d[:, 164:] = 6.0  # a depth edge at column 164 ...
+    u0 = s // 2 + s * 20  # = 164: a grid column
+    d[:, u0] = 4.5  # ... whose edge column flies between the two
+    pts = dn.source_points(d, intr, 0.2, 15.0)
+    assert not np.any(np.isclose(pts[:, 2], 4.5))
+    assert np.any(np.isclose(pts[:, 2], 3.0)) and np.any(np.isclose(pts[:, 2], 6.0))
