@@ -15,6 +15,7 @@ every :data:`TARGET_STEP_PX` pixels (normals from its neighbours, skipped across
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -53,14 +54,16 @@ class Surface:
     cy: float
 
 
+def _rays_times_depth(u: np.ndarray, v: np.ndarray, z: np.ndarray, intr) -> np.ndarray:
+    """Pixels (any shape) with depth -> camera-frame points, stacked on a last axis of 3."""
+    return np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], axis=-1)
+
+
 def _grid_points(depth_m: np.ndarray, intr, step: int, min_m: float, max_m: float) -> np.ndarray:
     h, w = depth_m.shape
     v, u = np.mgrid[step // 2:h:step, step // 2:w:step]
     z = depth_m[v, u].astype(np.float64)
-    z = np.where((z >= min_m) & (z <= max_m), z, 0.0)
-    x = (u - intr.cx) / intr.fx * z
-    y = (v - intr.cy) / intr.fy * z
-    return np.dstack([x, y, z])
+    return _rays_times_depth(u, v, np.where((z >= min_m) & (z <= max_m), z, 0.0), intr)
 
 
 def source_points(depth_m: np.ndarray, intr, min_m: float, max_m: float) -> np.ndarray:
@@ -79,8 +82,7 @@ def source_points(depth_m: np.ndarray, intr, min_m: float, max_m: float) -> np.n
     for dv, du in ((-1, 0), (1, 0), (0, -1), (0, 1)):
         zn = depth_m[np.clip(v + dv, 0, h - 1), np.clip(u + du, 0, w - 1)]
         flat &= np.abs(zn - z) <= SOURCE_FLAT_RATIO * z
-    z, u, v = z[flat], u[flat], v[flat]
-    return np.column_stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z])
+    return _rays_times_depth(u[flat], v[flat], z[flat], intr)
 
 
 def _same(za: np.ndarray, zb: np.ndarray) -> np.ndarray:
@@ -110,13 +112,10 @@ def gate_m(iteration: int) -> float:
     return max(GATE_MIN_M, GATE_START_M * GATE_SHRINK ** iteration)
 
 
-def depth_sigma_m(z: np.ndarray, a_m: float, b_per_m: float) -> np.ndarray:
-    return a_m + b_per_m * z * z
-
-
 def point_to_plane(T_cur_ref: np.ndarray, src: np.ndarray, surf: Surface, gate: float,
-                   sigma_a_m: float, sigma_b_per_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Whitened residuals (n,) and Jacobians (n, 6) for a left perturbation [rho, phi] of T."""
+                   depth_sigma_m: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened residuals (n,) and Jacobians (n, 6) for a left perturbation [rho, phi] of T;
+    ``depth_sigma_m(z)`` is the sensor's depth noise (flow.depth_sigma_m)."""
     X = src @ T_cur_ref[:3, :3].T + T_cur_ref[:3, 3]
     z = X[:, 2]
     front = z > 1e-3
@@ -136,7 +135,7 @@ def point_to_plane(T_cur_ref: np.ndarray, src: np.ndarray, surf: Surface, gate: 
     Q, N, Xs, dist = Q[near], N[near], Xs[near], dist[near]
     if len(Xs) == 0:
         return np.zeros(0), np.zeros((0, 6))
-    sig = np.sqrt(depth_sigma_m(Q[:, 2], sigma_a_m, sigma_b_per_m) ** 2 + PLANE_SIGMA_M ** 2)
+    sig = np.sqrt(depth_sigma_m(Q[:, 2]) ** 2 + PLANE_SIGMA_M ** 2)
     r = dist / sig
     J = np.hstack([N, np.cross(Xs, N)]) / sig[:, None]
     return r, J

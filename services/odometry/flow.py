@@ -161,7 +161,7 @@ def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.nda
         w = np.where(a <= HUBER_K, 1.0, HUBER_K / np.maximum(a, 1e-12))
         if dense is not None:
             src, surf, weight = dense
-            r_d, J_d = dn.point_to_plane(T, src, surf, dn.gate_m(it), DEPTH_SIGMA_A_M, DEPTH_SIGMA_B_PER_M)
+            r_d, J_d = dn.point_to_plane(T, src, surf, dn.gate_m(it), depth_sigma_m)
             a_d = np.abs(r_d)
             res, J = np.concatenate([res, r_d]), np.concatenate([J, J_d])
             w = np.concatenate([w, weight * np.where(a_d <= HUBER_K, 1.0, HUBER_K / np.maximum(a_d, 1e-12))])

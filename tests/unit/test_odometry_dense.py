@@ -7,10 +7,9 @@ import numpy as np
 from services.odometry import dense as dn
 from services.odometry import pose as se3
 from services.odometry.config import OdometryConfig
-from services.odometry.flow import backproject, project, refine_with_depth
+from services.odometry.flow import backproject, depth_sigma_m, project, refine_with_depth
 from services.odometry.synth import Scene, default_intrinsics, room
 
-SIGMA_A, SIGMA_B = 0.003, 0.002
 
 
 def _scene():
@@ -47,13 +46,13 @@ def test_point_to_plane_is_zero_at_the_true_motion_and_grows_off_it():
     src = dn.source_points(d0, intr, 0.2, 15.0)
     surf = dn.surface(d1, intr, 0.2, 15.0)
     T_cur_ref = se3.inv(T1)
-    r, J = dn.point_to_plane(T_cur_ref, src, surf, 0.05, SIGMA_A, SIGMA_B)
+    r, J = dn.point_to_plane(T_cur_ref, src, surf, 0.05, depth_sigma_m)
     assert len(r) > 0.5 * len(src) and J.shape == (len(r), 6)
     # the residual is the distance to the surface over its sigma: at the truth only the grid's
     # sampling of the surface is left (well under one sigma)
     assert np.median(np.abs(r)) < 0.5
     off = se3.make(np.eye(3), [0.0, 0.0, 0.03]) @ T_cur_ref
-    r_off, _ = dn.point_to_plane(off, src, surf, 0.05, SIGMA_A, SIGMA_B)
+    r_off, _ = dn.point_to_plane(off, src, surf, 0.05, depth_sigma_m)
     assert np.median(np.abs(r_off)) > 3 * np.median(np.abs(r))
 
 
