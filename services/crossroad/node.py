@@ -1,8 +1,9 @@
 """``wayguide crossroad``: the crossroad service on the bus (thin I/O around CrossroadPipeline).
 
 Subscribes camera/front/color (+ depth, info), camera/left|right/color (+ info), odometry/pose,
-obstacles/hazards, voice/event (to ask again for a decision voice could not say) and, with ``--detector sim`` only, sim/truth (true vehicle boxes go through the
-measured detector model instead of YOLO). Publishes crossroad/detections, crossroad/tracks,
+obstacles/hazards, voice/event (to ask again for a decision voice could not say) and, with
+``--detector sim`` only, sim/truth (true vehicle boxes go through the measured detector model
+instead of YOLO). Publishes crossroad/detections, crossroad/tracks,
 crossroad/state, camera/control, voice/request and crossroad/health; liveliness ``crossroad``.
 
 YOLO runs at most on the front camera and the one enabled side camera, always on the newest

@@ -16,7 +16,6 @@ from __future__ import annotations
 import itertools
 import os
 import time
-from collections import OrderedDict
 from dataclasses import dataclass
 
 from schemas.messages import SpeechRequest
@@ -34,8 +33,6 @@ RESAY_KEYS = frozenset({"crossroad:decision", "crossroad:alarm", "crossroad:veer
 #: Not more often than this per key (a voice that drops everything must not be flooded: at the
 #: 10 Hz decision rate a lost request would otherwise come back every step).
 RESAY_MIN_INTERVAL_S = 1.0
-#: How many sent request ids are remembered for matching voice's events (a few seconds' worth).
-SENT_REMEMBERED = 64
 NUMBER_WORDS = ["zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten",
                 "eleven", "twelve", "thirteen", "fourteen", "fifteen", "sixteen", "seventeen", "eighteen",
                 "nineteen", "twenty"]
@@ -89,37 +86,29 @@ class Speaker:
         self._last: dict[str, Said] = {}
         # Request ids are unique across restarts (voice may still report on a dead process's ids).
         self._boot = boot if boot is not None else f"{os.getpid():x}{time.time_ns() % 0xFFFFFF:x}"
-        self._sent: OrderedDict[str, str] = OrderedDict()  # request id -> key
         self._lost_at: dict[str, float] = {}  # key -> when its last request was reported not heard
-        self.not_heard = 0
 
     def _req(self, t_s: float, text: str, priority: str, key: str, ttl_s: float,
              magnitude: float | None = None, category: str = "crossing") -> SpeechRequest:
         n = next(self._seq)
         rid = f"{SOURCE}-{self._boot}-{n}"
         self._last[key] = Said(key, text, t_s, rid)
-        self._sent[rid] = key
-        while len(self._sent) > SENT_REMEMBERED:
-            self._sent.popitem(last=False)
         return SpeechRequest(header(n, SOURCE), rid, text, priority, category, key, ttl_s,
                              None, magnitude, SOURCE)
 
     def on_voice_event(self, t_s: float, request_id: str, event: str) -> bool:
         """What voice did with a request; True when a request of ours was not heard and will be
         asked for again (the next decision of its key is treated as new)."""
-        key = self._sent.get(request_id)
-        if key is None or event not in NOT_HEARD:
+        if event not in NOT_HEARD:
             return False
-        del self._sent[request_id]
-        last = self._last.get(key)
         # Only the newest request of its key counts: an older one was replaced on purpose.
-        if last is None or last.request_id != request_id or key not in RESAY_KEYS:
+        key = next((k for k, last in self._last.items() if last.request_id == request_id), None)
+        if key is None or key not in RESAY_KEYS:
             return False
         if t_s - self._lost_at.get(key, -RESAY_MIN_INTERVAL_S) < RESAY_MIN_INTERVAL_S:
             return False
         self._lost_at[key] = t_s
         del self._last[key]
-        self.not_heard += 1
         return True
 
     def on_decision(self, t_s: float, decision: str, reason: str, side: str, clear_for_s: float | None,
