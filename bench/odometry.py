@@ -109,41 +109,35 @@ def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
     return {"walk": f"{scenario}:{seed}", "rows": rows}
 
 
-def parse_overrides(items: list[str]) -> dict:
-    """``name=value`` pairs into OdometryConfig fields, typed like the field's default."""
+def parse_assignments(items: list[str], defaults, flag: str, what: str) -> dict:
+    """``name=value`` pairs into fields of the dataclass instance ``defaults``, typed like theirs."""
     import dataclasses
 
     from wayguide.errors import ConfigError
 
-    fields = {f.name: f for f in dataclasses.fields(OdometryConfig)}
+    names = {f.name for f in dataclasses.fields(defaults)}
     out = {}
     for item in items:
         name, sep, value = item.partition("=")
-        if not sep or name not in fields:
-            raise ConfigError(f"--set: expected NAME=VALUE with NAME an [odometry] setting, got {item!r}")
-        kind = type(getattr(OdometryConfig(), name))
+        if not sep or name not in names:
+            raise ConfigError(f"{flag}: expected NAME=VALUE with NAME {what}, got {item!r}")
+        kind = type(getattr(defaults, name))
         out[name] = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
+    return out
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """``--set``: OdometryConfig fields (validated)."""
+    out = parse_assignments(items, OdometryConfig(), "--set", "an [odometry] setting")
     OdometryConfig(**out).validate()
     return out
 
 
 def parse_sim_params(items: list[str]) -> dict:
-    """``name=value`` pairs into simulator parameters (SimParams fields, typed like their default)."""
-    import dataclasses
-
+    """``--sim``: simulator parameters (SimParams fields)."""
     from services.capture.sim.simulator import SimParams
-    from wayguide.errors import ConfigError
 
-    defaults = SimParams()
-    names = {f.name for f in dataclasses.fields(SimParams)}
-    out = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or name not in names:
-            raise ConfigError(f"--sim: expected NAME=VALUE with NAME a simulator parameter, got {item!r}")
-        kind = type(getattr(defaults, name))
-        out[name] = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
-    return out
+    return parse_assignments(items, SimParams(), "--sim", "a simulator parameter")
 
 
 def slambook(overrides: dict | None = None) -> dict:
@@ -246,7 +240,8 @@ def main(argv: list[str] | None = None) -> int:
                      for p_, q in zip(sb["auto"]["pairs"], sb["flow"]["pairs"])],
                     [("pair", "pair", ""), ("auto_m", "auto_m", ".4f"), ("auto_deg", "auto_deg", ".3f"),
                      ("flow_m", "flow_m", ".4f"), ("flow_deg", "flow_deg", ".3f")]))
-    result = {"seeds": seeds, "partial": False, "overrides": overrides, "sim_params": sim_params, "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
+    result = {"seeds": seeds, "partial": False, "overrides": overrides, "sim_params": sim_params,
+              "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
               "walks": rows, "summary": summary, "slambook2": sb, "wall_s": time.time() - t0,
               "note": "ms per frame measured on a shared 2-core machine with other jobs running: indicative"}
     out.write_text(json.dumps(result, indent=2, default=float) + "\n")

@@ -122,6 +122,12 @@ def pnp_ransac(P: np.ndarray, p: np.ndarray, intr: Intrinsics, reproj_px: float,
     return T, (err < reproj_px) & front
 
 
+def huber_weights(r_sigmas: np.ndarray) -> np.ndarray:
+    """IRLS weights of whitened residuals: 1 inside HUBER_K sigmas, K/|r| beyond."""
+    a = np.abs(r_sigmas)
+    return np.where(a <= HUBER_K, 1.0, HUBER_K / np.maximum(a, 1e-12))
+
+
 def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.ndarray, intr: Intrinsics,
                       iterations: int = REFINE_ITERATIONS, dense: tuple | None = None) -> np.ndarray:
     """Gauss-Newton on reprojection (px) + depth measured now at the track (m), Huber-weighted.
@@ -157,14 +163,12 @@ def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.nda
         J_z = Jx[:, 2, :] / sig_z[:, None] * has_z[:, None]
         res = np.concatenate([r_uv.reshape(-1), r_z])
         J = np.concatenate([J_uv.reshape(-1, 6), J_z])
-        a = np.abs(res)
-        w = np.where(a <= HUBER_K, 1.0, HUBER_K / np.maximum(a, 1e-12))
+        w = huber_weights(res)
         if dense is not None:
             src, surf, weight = dense
             r_d, J_d = dn.point_to_plane(T, src, surf, dn.gate_m(it), depth_sigma_m)
-            a_d = np.abs(r_d)
             res, J = np.concatenate([res, r_d]), np.concatenate([J, J_d])
-            w = np.concatenate([w, weight * np.where(a_d <= HUBER_K, 1.0, HUBER_K / np.maximum(a_d, 1e-12))])
+            w = np.concatenate([w, weight * huber_weights(r_d)])
         H = J.T @ (J * w[:, None])
         g = J.T @ (w * res)
         try:
@@ -209,7 +213,8 @@ class FlowOdometry:
         self.kf_uv = np.zeros((0, 2), np.float32)  # where each track was first seen
         self.tracks = np.zeros((0, 2), np.float32)  # where each track is in the previous frame
         self.kf_count = 0
-        self.kf_src: np.ndarray | None = None
+        self.kf_depth: np.ndarray | None = None
+        self._src_of: tuple[np.ndarray, np.ndarray] | None = None  # (reference depth, its dense points)
         self.kf_stamp_ns = 0
         self.T_kf_prev = np.eye(4)
         self.R_kf_prev_gyro = np.eye(3)
@@ -239,8 +244,7 @@ class FlowOdometry:
         self.kf_uv = pts[ok].copy()
         self.kf_P = backproject(pts[ok], z[ok], self.intr)
         self.kf_count = int(ok.sum())
-        self.kf_src = (dn.source_points(depth, self.intr, self.cfg.min_depth_m, self.cfg.max_depth_m)
-                       if self.cfg.dense_weight > 0 else None)
+        self.kf_depth = depth
         self.kf_stamp_ns = stamp_ns
         self.T_kf_prev = np.eye(4)
         self.R_kf_prev_gyro = np.eye(3)
@@ -342,7 +346,7 @@ class FlowOdometry:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "too few static points (dynamic scene)")
         if cfg.refine_depth:
             T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr,
-                                         dense=self._dense(self.kf_src, depth_m, int(inl.sum())))
+                                         dense=self._dense(self.kf_depth, depth_m, int(inl.sum())))
         T_kf_cur = se3.inv(T_cur_kf)
         T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
         self.T_kf_prev = T_kf_cur
@@ -355,11 +359,16 @@ class FlowOdometry:
         n_inl = int(inl.sum())
         return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers)
 
-    def _dense(self, src: np.ndarray | None, depth_m: np.ndarray, corners: int) -> tuple | None:
+    def _dense(self, ref_depth: np.ndarray | None, depth_m: np.ndarray, corners: int) -> tuple | None:
         """The dense terms' inputs for refine_with_depth (None: off, enough corners, or too
-        little depth)."""
+        little depth). The reference's points are made once per reference image, when needed."""
         cfg = self.cfg
-        if cfg.dense_weight <= 0 or corners >= cfg.dense_below_inliers or src is None or len(src) < DENSE_MIN_POINTS:
+        if cfg.dense_weight <= 0 or corners >= cfg.dense_below_inliers or ref_depth is None:
+            return None
+        if self._src_of is None or self._src_of[0] is not ref_depth:
+            self._src_of = (ref_depth, dn.source_points(ref_depth, self.intr, cfg.min_depth_m, cfg.max_depth_m))
+        src = self._src_of[1]
+        if len(src) < DENSE_MIN_POINTS:
             return None
         return src, dn.surface(depth_m, self.intr, cfg.min_depth_m, cfg.max_depth_m), cfg.dense_weight
 
@@ -386,10 +395,8 @@ class FlowOdometry:
             return None
         if cfg.refine_depth:
             z1 = sample_depth(depth_m, p1[ok], cfg.min_depth_m, cfg.max_depth_m)
-            src = (dn.source_points(self.prev_depth, self.intr, cfg.min_depth_m, cfg.max_depth_m)
-                   if cfg.dense_weight > 0 and inl.sum() < cfg.dense_below_inliers else None)
             T_cur_prev = refine_with_depth(T_cur_prev, P[inl], p1[ok][inl], z1[inl], self.intr,
-                                           dense=self._dense(src, depth_m, int(inl.sum())))
+                                           dense=self._dense(self.prev_depth, depth_m, int(inl.sum())))
         n_inl = int(inl.sum())
         # a fallback result is less certain than a tracked one (weaker geometry, wider baseline)
         conf = 0.8 * self._confidence(n_inl, int(ok.sum()))
