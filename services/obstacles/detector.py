@@ -142,7 +142,7 @@ class FrameResult:
 
 class ObstacleDetector:
     def __init__(self, cfg: ObstaclesConfig, intrinsics: Intrinsics, camera_height_m: float | None = None,
-                 calibrated: bool = False) -> None:
+                 calibrated: bool = False, travel: Travel | None = None) -> None:
         self.cfg = cfg
         self.intr = intrinsics
         self.grid = intrinsics.grid(cfg.grid_step_px)
@@ -154,7 +154,7 @@ class ObstacleDetector:
         self.height_overrides = 0
         self.last_fit: PriorFit | None = None
         #: Walked distance since a moment (odometry/pose, fed by the node; else a safe bound).
-        self.travel = Travel()
+        self.travel = travel if travel is not None else Travel()
 
     def set_height(self, height_m: float, calibrated: bool = True) -> None:
         self.camera_height_m = float(height_m)

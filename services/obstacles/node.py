@@ -85,7 +85,8 @@ class ObstaclesNode:
         self.overlay_dir = Path(overlay_dir) if overlay_dir else None
         self.last_color = None
         self.seq = 0
-        self.counters = {"frames": 0, "published": 0, "speech": 0, "errors": 0, "no_info": 0, "imu_batches": 0, "poses": 0}
+        self.counters = {"frames": 0, "published": 0, "speech": 0, "errors": 0, "no_info": 0, "imu_batches": 0,
+                         "poses": 0}
         self._last_save = 0.0
         self.online = cal.OnlineCalibration(self.height_m, cfg.default_camera_height_m(), cfg.refresh_calibration)
         self.calibration_note = ""  # said in the heartbeat while the measured floor disagrees
@@ -122,8 +123,7 @@ class ObstaclesNode:
     def _ensure_detector(self, info: CameraInfo) -> ObstacleDetector:
         intr = Intrinsics.from_camera_info(info)
         if self.detector is None or self.detector.intr != intr:
-            self.detector = ObstacleDetector(self.cfg, intr, self.height_m, self.calibrated)
-            self.detector.travel = self.travel
+            self.detector = ObstacleDetector(self.cfg, intr, self.height_m, self.calibrated, self.travel)
             self.attitude.rotation = np.asarray(info.imu_to_camera_rotation, float).reshape(3, 3)
             log.info("obstacles: %dx%d fx %.1f, camera height %.3f m (%s)", intr.width, intr.height, intr.fx,
                      self.detector.camera_height_m, "calibrated" if self.calibrated else "assumed")

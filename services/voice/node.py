@@ -367,8 +367,8 @@ class VoiceNode:
         held = time.monotonic() - since
         if status != "ok" and held >= self.cfg.degraded_after_s and not self._degraded_said:
             self._degraded_said = True
-            self.say(self.phrases.service_degraded("obstacles", status), DEGRADED_PRIORITY.get(status, "high"), "degraded",
-                     "degraded:obstacles", self.cfg.watchdog_ttl_s)
+            self.say(self.phrases.service_degraded("obstacles", status), DEGRADED_PRIORITY.get(status, "high"),
+                     "degraded", "degraded:obstacles", self.cfg.watchdog_ttl_s)
         elif status == "ok" and self._degraded_said:
             self._degraded_said = False
             self.say(self.phrases.service_ok("obstacles"), "normal", "degraded", "degraded:obstacles",
