@@ -47,6 +47,7 @@ class _State:
     up: bool | None = None  # None: never seen up yet
     announced_missing: bool = False
     why_down: str = ""
+    down_at_s: float | None = None  # when it was declared down: "back" needs a heartbeat after this
 
 
 @dataclass
@@ -85,6 +86,11 @@ class Watchdog:
             return False, "liveliness token gone"
         if st.last_beat_s is None:
             return False, "no heartbeat yet"
+        if st.up is False and st.down_at_s is not None and st.last_beat_s < st.down_at_s:
+            # Declared down (a cut link sweeps late services down before their own timeout): only a
+            # heartbeat sent after that brings it back, or the beat it was swept on would announce a
+            # false "back" in the next poll and a second "stopped" at its timeout.
+            return False, "no heartbeat since it was lost"
         age = now - st.last_beat_s
         if age > self._timeout(st):
             return False, f"heartbeat missing for {age:.1f} s (timeout {self._timeout(st):.1f} s)"
@@ -102,12 +108,11 @@ class Watchdog:
                     st.up = True
                 elif not st.announced_missing and now - self.started_s >= self.startup_grace_s:
                     st.announced_missing = True
-                    st.up = False
-                    st.why_down = why
+                    st.up, st.why_down, st.down_at_s = False, why, now
                     out.append(Transition(service, "missing", f"not up {self.startup_grace_s:g} s after start: {why}"))
                 continue
             if st.up and not up:
-                st.up, st.why_down = False, why
+                st.up, st.why_down, st.down_at_s = False, why, now
                 out.append(Transition(service, "stopped", why))
             elif not st.up and up:
                 st.up = True
@@ -126,7 +131,7 @@ class Watchdog:
                 continue
             age = now - st.last_beat_s
             if age > LATE_BEATS * st.beat_period_s:
-                st.up, st.why_down = False, f"heartbeat late ({age:.1f} s) as another service stopped"
+                st.up, st.why_down, st.down_at_s = False, f"heartbeat late ({age:.1f} s) as another service stopped", now
                 out.append(Transition(service, "stopped", st.why_down))
         return out
 

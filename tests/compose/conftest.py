@@ -289,8 +289,12 @@ class Stack:
         return time.time()
 
     def restore_link(self) -> float:
+        """Reconnect the headset; returns the time (time.time()) the reconnect was asked for. On two
+        busy cores the Docker call can take a second or more, and the link can be up, and a service
+        heard again, before it returns."""
+        t_asked = time.time()
         self.link_net.connect(self.container("headset"), aliases=["headset", "router-headset"])
-        return time.time()
+        return t_asked
 
     def crash(self, service: str) -> float:
         """Kill every process of the service (SIGKILL, like a crash): its restart policy brings it back.

@@ -204,7 +204,9 @@ def max_gap(ts: list[float], t0: float, t1: float) -> float:
     return max(b - a for a, b in zip(inside, inside[1:]))
 
 
-def finish(stack, obs, feeder, walk: Walk, tail_s: float = 3.0) -> list[dict]:
+def finish(stack, obs, feeder, walk: Walk, tail_s: float = 3.0, marks: dict[str, float] | None = None) -> list[dict]:
+    """Wait for the feeder, then return what the observer recorded; ``marks`` (name -> time.time()
+    of what the test did: a cut, a restore) go into the kept jsonl, for a post-mortem."""
     rc = wait_exit(feeder, walk.span_s * 3 + PLAY_PREP_S + 60)
     for copy in stack.recordings.glob("*.mcap"):  # restamped copies are hundreds of MB
         copy.unlink()
@@ -217,7 +219,9 @@ def finish(stack, obs, feeder, walk: Walk, tail_s: float = 3.0) -> list[dict]:
     out = REPO / "results" / "compose"
     out.mkdir(parents=True, exist_ok=True)
     name = os.environ.get("PYTEST_CURRENT_TEST", "replay").split("::")[-1].split(" ")[0]
-    (out / f"{name}.jsonl").write_text("".join(json.dumps(d) + "\n" for d in lines))
+    kept = sorted(lines + [{"t_ns": int(t * 1e9), "mark": m} for m, t in (marks or {}).items()],
+                  key=lambda d: d["t_ns"])
+    (out / f"{name}.jsonl").write_text("".join(json.dumps(d) + "\n" for d in kept))
     (out / f"{name}.capture.log").write_text(log)
     return lines
 
@@ -281,6 +285,29 @@ def vehicle_timeline(lines: list[dict]) -> list[tuple[float, float]]:
     return out
 
 
+def watchdog_story(lines: list[dict], t_from: float, t_cut: float, t_back: float) -> str:
+    """What the headset's watchdog saw and said from ``t_from`` on, one line each, times from the cut:
+    liveliness changes, gaps in each service's heartbeat, and the voice's watchdog events."""
+    out, last_beat = [], {}
+    for d in lines:
+        t = d["t_ns"] / 1e9
+        key = d.get("key", "")
+        if key.endswith("/health"):
+            service = key.split("/")[-2]
+            if service in last_beat and t - last_beat[service] > HEARTBEAT_GAP_S and t >= t_from:
+                out.append((t, f"{service} heartbeat again after {t - last_beat[service]:.1f} s"))
+            last_beat[service] = t
+        elif t < t_from:
+            continue
+        elif "alive" in d:
+            out.append((t, f"liveliness {d['alive']} {'up' if d['up'] else 'gone'}"))
+        elif key.endswith("/voice/event") and d["msg"]["category"] == "watchdog":
+            m = d["msg"]
+            out.append((t, f"voice {m['event']} {m['priority']}: {m['text']} ({m['reason']})"))
+    out += [(t_cut, "-- link cut"), (t_back, "-- link restore asked")]
+    return "\n".join(f"{t - t_cut:+7.2f} s  {what}" for t, what in sorted(out))
+
+
 def test_link_cut_mid_walk(services, walk):
     """Cut headset <-> belt-pack mid-walk: "the crossing assistant stopped" within 2 s, never CROSS
     while offline, and it comes back by itself when the link returns."""
@@ -290,17 +317,20 @@ def test_link_cut_mid_walk(services, walk):
     t_cut = stack.cut_link()
     time.sleep(6.0)
     t_back = stack.restore_link()
-    lines = finish(stack, obs, feeder, walk, tail_s=5.0)
+    lines = finish(stack, obs, feeder, walk, tail_s=5.0, marks={"cut": t_cut, "restore": t_back})
+    story = watchdog_story(lines, t_cut - 3.0, t_cut, t_back)
 
     # "Warning: the crossing assistant stopped." (or a combined "... and the crossing assistant stopped.")
     offline = [(t, s) for t, s in said(lines, "crossing assistant") if t >= t_cut
                and any(w in s.lower() for w in OFFLINE_WORDS)]
-    assert offline, "the headset must say the crossing assistant stopped when the link is cut"
-    assert offline[0][0] - t_cut <= OFFLINE_WITHIN_S, f"said {offline[0][0] - t_cut:.2f} s after the cut"
+    assert offline, f"the headset must say the crossing assistant stopped when the link is cut:\n{story}"
+    assert offline[0][0] - t_cut <= OFFLINE_WITHIN_S, f"said {offline[0][0] - t_cut:.2f} s after the cut:\n{story}"
 
     back = [(t, s) for t, s in said(lines, "crossing assistant is back") if t >= t_back]
-    assert back, "when the link returns the headset must say the crossing assistant is back"
-    assert back[0][0] - t_back <= RECOVER_WITHIN_S, f"back {back[0][0] - t_back:.1f} s after the link"
+    assert back, f"when the link returns the headset must say the crossing assistant is back:\n{story}"
+    assert back[0][0] - t_back <= RECOVER_WITHIN_S, f"back {back[0][0] - t_back:.1f} s after the link:\n{story}"
+    false_back = [(t, s) for t, s in said(lines, " is back") if t_cut < t < t_back]
+    assert not false_back, f"a service was said to be back while the link was cut: {false_back}\n{story}"
     crosses_offline = [(t, s) for t, s in said(lines, category="cross") + said(lines, "cross now")
                        if t_cut <= t <= back[0][0]]
     assert not crosses_offline, f"CROSS said while the crossing assistant was offline: {crosses_offline}"

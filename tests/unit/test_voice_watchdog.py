@@ -108,3 +108,28 @@ def test_a_late_beat_alone_is_not_a_loss():
     now[0] = 1.2
     w.on_health("obstacles", "ok")
     assert w.poll() == []  # crossroad is late (1.2 s) but nothing else stopped: no warning
+
+
+def test_a_service_swept_down_comes_back_only_with_a_new_beat():
+    """A cut link sweeps a late service down with the one that timed out. Its old beat is still
+    younger than its own timeout: that must not announce a false "back" while the link is cut,
+    nor a second "stopped" at the timeout (heard in the compose replay: "Warning: obstacle
+    detection and distance tracking stopped" said twice)."""
+    now = [0.0]
+    w = Watchdog(["obstacles", "crossroad"], heartbeat_timeout_s=1.5, clock=lambda: now[0])
+    for s in ("obstacles", "crossroad"):
+        w.on_alive(s, True)
+    w.on_health("obstacles", "ok")
+    now[0] = 0.4
+    w.on_health("crossroad", "ok")
+    assert w.poll() == []
+    now[0] = 1.6
+    assert {(t.service, t.kind) for t in w.poll()} == {("obstacles", "stopped"), ("crossroad", "stopped")}
+    for now[0] in (1.7, 1.8, 2.0, 3.0, 6.0):  # no beat comes while the link is cut
+        assert w.poll() == [], now[0]
+    now[0] = 6.1  # the link is back: one beat each
+    w.on_health("crossroad", "ok")
+    assert kinds(w.poll()) == [("crossroad", "back")]
+    w.on_health("obstacles", "ok")
+    assert kinds(w.poll()) == [("obstacles", "back")]
+    assert w.poll() == []
