@@ -41,6 +41,11 @@ class OdometryConfig:
     #: view): with more, the corners alone do as well on the simulated walks (tuning seeds
     #: 100-104: drift 0.44-0.96 % either way) at half the cost (+13 ms per frame).
     dense_below_inliers: int = 80
+    #: The refinement accounts for the noise of the keyframe depth of each point (flow.py,
+    #: refine_with_depth's ref_sigma_m) instead of taking the keyframe's 3-D points as exact.
+    ref_depth_noise: bool = True
+    #: ... with the noise grown at grazing surfaces (1/cos of the incidence angle, flow.incidence_cos).
+    ref_grazing: bool = False
 
     # --- method 1: X-shape ----------------------------------------------------------------
     xshape_points: int = 41  # samples per diagonal of the X

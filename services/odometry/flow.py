@@ -41,6 +41,14 @@ DEPTH_SIGMA_B_PER_M = 0.002
 PIXEL_SIGMA_PX = 1.0
 #: A track's depth is rejected when its 3x3 neighbourhood spans more than this fraction of it (an edge).
 EDGE_DEPTH_SPREAD = 0.05
+#: The incidence angle of a keyframe point: depth box-smoothed over this many px (the normal of
+#: raw depth at 6 m is noise: 5 cm of depth noise against 10 cm between neighbours), normal
+#: from the neighbours this many px away.
+INCIDENCE_BLUR_PX = 9
+INCIDENCE_STEP_PX = 6
+#: ... and the cosine is not taken below this (the simulator's and the D455's noise stop growing
+#: at ~80 deg: beyond it there is no depth at all).
+INCIDENCE_COS_MIN = 0.2
 #: Huber threshold (in sigmas) of the refinement.
 HUBER_K = 1.5
 REFINE_ITERATIONS = 4
@@ -82,6 +90,32 @@ def sample_depth(depth_m: np.ndarray, pts: np.ndarray, min_m: float, max_m: floa
     ok = (z >= min_m) & (z <= max_m) & (patch.min(axis=1) > 0) & (spread <= EDGE_DEPTH_SPREAD * z)
     inside = (pts[:, 0] >= 0) & (pts[:, 0] <= w - 1) & (pts[:, 1] >= 0) & (pts[:, 1] <= h - 1)
     return np.where(ok & inside, z, 0.0)
+
+
+def incidence_cos(depth_m: np.ndarray, pts: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    """Cosine of the angle between each point's ray and its surface normal, from the depth
+    gradient of a box-smoothed depth image (1 where the neighbourhood has no depth). A D455's
+    depth noise grows with 1/cos at grazing surfaces (a façade seen along a street)."""
+    h, w = depth_m.shape
+    s = INCIDENCE_STEP_PX
+    valid = (depth_m > 0).astype(np.float32)
+    k = (INCIDENCE_BLUR_PX, INCIDENCE_BLUR_PX)
+    zs = cv2.blur(depth_m.astype(np.float32) * valid, k) / np.maximum(cv2.blur(valid, k), 1e-6)
+    full = cv2.blur(valid, k) > 0.999
+    u = np.clip(np.round(pts[:, 0]).astype(int), s, w - 1 - s)
+    v = np.clip(np.round(pts[:, 1]).astype(int), s, h - 1 - s)
+
+    def at(du: int, dv: int) -> tuple[np.ndarray, np.ndarray]:
+        uu, vv = u + du, v + dv
+        return backproject(np.column_stack([uu, vv]).astype(np.float64), zs[vv, uu].astype(np.float64), intr), \
+            full[vv, uu]
+
+    (pr, okr), (pl, okl), (pd, okd), (pu, oku), (pc, okc) = at(s, 0), at(-s, 0), at(0, s), at(0, -s), at(0, 0)
+    n = np.cross(pr - pl, pd - pu)
+    cos = np.abs(np.einsum("ni,ni->n", n, pc)) / np.maximum(np.linalg.norm(n, axis=1) * np.linalg.norm(pc, axis=1),
+                                                           1e-12)
+    ok = okr & okl & okd & oku & okc
+    return np.where(ok, cos, 1.0)
 
 
 def backproject(pts: np.ndarray, z: np.ndarray, intr: Intrinsics) -> np.ndarray:
@@ -128,12 +162,30 @@ def huber_weights(r_sigmas: np.ndarray) -> np.ndarray:
     return np.where(a <= HUBER_K, 1.0, HUBER_K / np.maximum(a, 1e-12))
 
 
+def whiten_rank_one(r: np.ndarray, J: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per point, whiten residuals of covariance ``I + a a^T`` (``r``: n x m, ``J``: n x m x 6,
+    ``a``: n x m): multiply by ``(I + a a^T)^(-1/2) = I - c a a^T``, c = (1 - 1/sqrt(1+|a|^2)) / |a|^2."""
+    a2 = np.einsum("ni,ni->n", a, a)
+    c = np.where(a2 > 1e-12, (1.0 - 1.0 / np.sqrt(1.0 + a2)) / np.maximum(a2, 1e-12), 0.5)
+    r_w = r - (c * np.einsum("ni,ni->n", a, r))[:, None] * a
+    J_w = J - c[:, None, None] * a[:, :, None] * np.einsum("ni,nik->nk", a, J)[:, None, :]
+    return r_w, J_w
+
+
 def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.ndarray, intr: Intrinsics,
-                      iterations: int = REFINE_ITERATIONS, dense: tuple | None = None) -> np.ndarray:
+                      iterations: int = REFINE_ITERATIONS, dense: tuple | None = None,
+                      ref_sigma_m: np.ndarray | None = None) -> np.ndarray:
     """Gauss-Newton on reprojection (px) + depth measured now at the track (m), Huber-weighted.
 
     ``z_now`` is 0 where the new frame has no depth at the track. ``dense``: (reference points,
     current :class:`dense.Surface`, weight) adds point-to-plane terms of the two depth images.
+
+    ``ref_sigma_m``: the noise of each reference point's depth (it was measured once, in the
+    keyframe). Its error moves the point along its keyframe ray, which shifts all three residuals
+    of the point together, more the farther the camera has moved since: each point's residuals
+    are whitened with that shared error marginalised out (covariance I + a a^T). Without it a far
+    point (sigma 14 cm at 8 m) is trusted like a near one, and its depth error, the same in every
+    frame of the keyframe, turns into a pose error that grows with the baseline.
     """
     if dense is not None:
         iterations = max(iterations, DENSE_ITERATIONS)
@@ -161,8 +213,17 @@ def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.nda
         J_uv = np.einsum("nij,njk->nik", Ju, Jx) / PIXEL_SIGMA_PX  # n x 2 x 6
         r_z = np.where(has_z, (X[:, 2] - z_now) / sig_z, 0.0)
         J_z = Jx[:, 2, :] / sig_z[:, None] * has_z[:, None]
-        res = np.concatenate([r_uv.reshape(-1), r_z])
-        J = np.concatenate([J_uv.reshape(-1, 6), J_z])
+        if ref_sigma_m is None:
+            res = np.concatenate([r_uv.reshape(-1), r_z])
+            J = np.concatenate([J_uv.reshape(-1, 6), J_z])
+        else:
+            # the point moved along its ray by one unit of depth: dX = R P / P_z
+            dX = (P @ T[:3, :3].T) / np.maximum(P[:, 2:3], 1e-6)
+            a = np.column_stack([np.einsum("nij,nj->ni", Ju, dX) / PIXEL_SIGMA_PX,
+                                 np.where(has_z, dX[:, 2] / sig_z, 0.0)]) * ref_sigma_m[:, None]
+            r3, J3 = whiten_rank_one(np.column_stack([r_uv, r_z]),
+                                     np.concatenate([J_uv, J_z[:, None, :]], axis=1), a)
+            res, J = r3.reshape(-1), J3.reshape(-1, 6)
         w = huber_weights(res)
         if dense is not None:
             src, surf, weight = dense
@@ -210,6 +271,7 @@ class FlowOdometry:
         self.prev_depth: np.ndarray | None = None
         self.prev_stamp_ns: int | None = None
         self.kf_P = np.zeros((0, 3))  # 3-D of each track in the keyframe
+        self.kf_sigma = np.zeros(0)  # noise (m) of each track's keyframe depth
         self.kf_uv = np.zeros((0, 2), np.float32)  # where each track was first seen
         self.tracks = np.zeros((0, 2), np.float32)  # where each track is in the previous frame
         self.kf_count = 0
@@ -243,6 +305,9 @@ class FlowOdometry:
         self.tracks = pts[ok]
         self.kf_uv = pts[ok].copy()
         self.kf_P = backproject(pts[ok], z[ok], self.intr)
+        self.kf_sigma = depth_sigma_m(z[ok])
+        if self.cfg.ref_grazing:
+            self.kf_sigma = self.kf_sigma / np.maximum(incidence_cos(depth, pts[ok], self.intr), INCIDENCE_COS_MIN)
         self.kf_count = int(ok.sum())
         self.kf_depth = depth
         self.kf_stamp_ns = stamp_ns
@@ -317,6 +382,7 @@ class FlowOdometry:
     def _keep(self, tracked: np.ndarray, keep: np.ndarray) -> None:
         self.tracks = tracked[keep]
         self.kf_P = self.kf_P[keep]
+        self.kf_sigma = self.kf_sigma[keep]
         self.kf_uv = self.kf_uv[keep]
 
     def _confidence(self, inliers: int, total: int) -> float:
@@ -329,7 +395,7 @@ class FlowOdometry:
         n_good = int(good.sum())
         if n_good < cfg.min_inliers:
             return FlowResult(False, None, 0.0, 0, n_good, f"only {n_good} tracks survived the flow")
-        P, p = self.kf_P[good], tracked[good]
+        P, p, sig = self.kf_P[good], tracked[good], self.kf_sigma[good]
         T_guess = None
         T_cur_kf, inl = pnp_ransac(P, p, self.intr, cfg.ransac_reproj_px, T_guess)
         if T_cur_kf is None or inl.sum() < cfg.min_inliers:
@@ -346,7 +412,8 @@ class FlowOdometry:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "too few static points (dynamic scene)")
         if cfg.refine_depth:
             T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr,
-                                         dense=self._dense(self.kf_depth, depth_m, int(inl.sum())))
+                                         dense=self._dense(self.kf_depth, depth_m, int(inl.sum())),
+                                         ref_sigma_m=sig[inl] if cfg.ref_depth_noise else None)
         T_kf_cur = se3.inv(T_cur_kf)
         T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
         self.T_kf_prev = T_kf_cur
@@ -358,6 +425,10 @@ class FlowOdometry:
         self._keep(tracked, keep)
         n_inl = int(inl.sum())
         return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers)
+
+    def _ref_sigma(self, P: np.ndarray) -> np.ndarray | None:
+        """The depth noise of reference points, when the refinement is to account for it."""
+        return depth_sigma_m(P[:, 2]) if self.cfg.ref_depth_noise else None
 
     def _dense(self, ref_depth: np.ndarray | None, depth_m: np.ndarray, corners: int) -> tuple | None:
         """The dense terms' inputs for refine_with_depth (None: off, enough corners, or too
@@ -396,7 +467,8 @@ class FlowOdometry:
         if cfg.refine_depth:
             z1 = sample_depth(depth_m, p1[ok], cfg.min_depth_m, cfg.max_depth_m)
             T_cur_prev = refine_with_depth(T_cur_prev, P[inl], p1[ok][inl], z1[inl], self.intr,
-                                           dense=self._dense(self.prev_depth, depth_m, int(inl.sum())))
+                                           dense=self._dense(self.prev_depth, depth_m, int(inl.sum())),
+                                           ref_sigma_m=self._ref_sigma(P[inl]))
         n_inl = int(inl.sum())
         # a fallback result is less certain than a tracked one (weaker geometry, wider baseline)
         conf = 0.8 * self._confidence(n_inl, int(ok.sum()))
