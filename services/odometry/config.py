@@ -44,8 +44,6 @@ class OdometryConfig:
     #: The refinement accounts for the noise of the keyframe depth of each point (flow.py,
     #: refine_with_depth's ref_sigma_m) instead of taking the keyframe's 3-D points as exact.
     ref_depth_noise: bool = True
-    #: ... with the noise grown at grazing surfaces (1/cos of the incidence angle, flow.incidence_cos).
-    ref_grazing: bool = False
 
     # --- method 1: X-shape ----------------------------------------------------------------
     xshape_points: int = 41  # samples per diagonal of the X

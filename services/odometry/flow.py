@@ -41,14 +41,6 @@ DEPTH_SIGMA_B_PER_M = 0.002
 PIXEL_SIGMA_PX = 1.0
 #: A track's depth is rejected when its 3x3 neighbourhood spans more than this fraction of it (an edge).
 EDGE_DEPTH_SPREAD = 0.05
-#: The incidence angle of a keyframe point: depth box-smoothed over this many px (the normal of
-#: raw depth at 6 m is noise: 5 cm of depth noise against 10 cm between neighbours), normal
-#: from the neighbours this many px away.
-INCIDENCE_BLUR_PX = 9
-INCIDENCE_STEP_PX = 6
-#: ... and the cosine is not taken below this (the simulator's and the D455's noise stop growing
-#: at ~80 deg: beyond it there is no depth at all).
-INCIDENCE_COS_MIN = 0.2
 #: Huber threshold (in sigmas) of the refinement.
 HUBER_K = 1.5
 REFINE_ITERATIONS = 4
@@ -90,32 +82,6 @@ def sample_depth(depth_m: np.ndarray, pts: np.ndarray, min_m: float, max_m: floa
     ok = (z >= min_m) & (z <= max_m) & (patch.min(axis=1) > 0) & (spread <= EDGE_DEPTH_SPREAD * z)
     inside = (pts[:, 0] >= 0) & (pts[:, 0] <= w - 1) & (pts[:, 1] >= 0) & (pts[:, 1] <= h - 1)
     return np.where(ok & inside, z, 0.0)
-
-
-def incidence_cos(depth_m: np.ndarray, pts: np.ndarray, intr: Intrinsics) -> np.ndarray:
-    """Cosine of the angle between each point's ray and its surface normal, from the depth
-    gradient of a box-smoothed depth image (1 where the neighbourhood has no depth). A D455's
-    depth noise grows with 1/cos at grazing surfaces (a façade seen along a street)."""
-    h, w = depth_m.shape
-    s = INCIDENCE_STEP_PX
-    valid = (depth_m > 0).astype(np.float32)
-    k = (INCIDENCE_BLUR_PX, INCIDENCE_BLUR_PX)
-    zs = cv2.blur(depth_m.astype(np.float32) * valid, k) / np.maximum(cv2.blur(valid, k), 1e-6)
-    full = cv2.blur(valid, k) > 0.999
-    u = np.clip(np.round(pts[:, 0]).astype(int), s, w - 1 - s)
-    v = np.clip(np.round(pts[:, 1]).astype(int), s, h - 1 - s)
-
-    def at(du: int, dv: int) -> tuple[np.ndarray, np.ndarray]:
-        uu, vv = u + du, v + dv
-        return backproject(np.column_stack([uu, vv]).astype(np.float64), zs[vv, uu].astype(np.float64), intr), \
-            full[vv, uu]
-
-    (pr, okr), (pl, okl), (pd, okd), (pu, oku), (pc, okc) = at(s, 0), at(-s, 0), at(0, s), at(0, -s), at(0, 0)
-    n = np.cross(pr - pl, pd - pu)
-    cos = np.abs(np.einsum("ni,ni->n", n, pc)) / np.maximum(np.linalg.norm(n, axis=1) * np.linalg.norm(pc, axis=1),
-                                                           1e-12)
-    ok = okr & okl & okd & oku & okc
-    return np.where(ok, cos, 1.0)
 
 
 def backproject(pts: np.ndarray, z: np.ndarray, intr: Intrinsics) -> np.ndarray:
@@ -271,7 +237,6 @@ class FlowOdometry:
         self.prev_depth: np.ndarray | None = None
         self.prev_stamp_ns: int | None = None
         self.kf_P = np.zeros((0, 3))  # 3-D of each track in the keyframe
-        self.kf_sigma = np.zeros(0)  # noise (m) of each track's keyframe depth
         self.kf_uv = np.zeros((0, 2), np.float32)  # where each track was first seen
         self.tracks = np.zeros((0, 2), np.float32)  # where each track is in the previous frame
         self.kf_count = 0
@@ -305,9 +270,6 @@ class FlowOdometry:
         self.tracks = pts[ok]
         self.kf_uv = pts[ok].copy()
         self.kf_P = backproject(pts[ok], z[ok], self.intr)
-        self.kf_sigma = depth_sigma_m(z[ok])
-        if self.cfg.ref_grazing:
-            self.kf_sigma = self.kf_sigma / np.maximum(incidence_cos(depth, pts[ok], self.intr), INCIDENCE_COS_MIN)
         self.kf_count = int(ok.sum())
         self.kf_depth = depth
         self.kf_stamp_ns = stamp_ns
@@ -382,7 +344,6 @@ class FlowOdometry:
     def _keep(self, tracked: np.ndarray, keep: np.ndarray) -> None:
         self.tracks = tracked[keep]
         self.kf_P = self.kf_P[keep]
-        self.kf_sigma = self.kf_sigma[keep]
         self.kf_uv = self.kf_uv[keep]
 
     def _confidence(self, inliers: int, total: int) -> float:
@@ -395,7 +356,7 @@ class FlowOdometry:
         n_good = int(good.sum())
         if n_good < cfg.min_inliers:
             return FlowResult(False, None, 0.0, 0, n_good, f"only {n_good} tracks survived the flow")
-        P, p, sig = self.kf_P[good], tracked[good], self.kf_sigma[good]
+        P, p = self.kf_P[good], tracked[good]
         T_guess = None
         T_cur_kf, inl = pnp_ransac(P, p, self.intr, cfg.ransac_reproj_px, T_guess)
         if T_cur_kf is None or inl.sum() < cfg.min_inliers:
@@ -413,7 +374,7 @@ class FlowOdometry:
         if cfg.refine_depth:
             T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr,
                                          dense=self._dense(self.kf_depth, depth_m, int(inl.sum())),
-                                         ref_sigma_m=sig[inl] if cfg.ref_depth_noise else None)
+                                         ref_sigma_m=self._ref_sigma(P[inl]))
         T_kf_cur = se3.inv(T_cur_kf)
         T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
         self.T_kf_prev = T_kf_cur
