@@ -79,11 +79,9 @@ def test_unwatched_services_are_ignored():
     assert "recorder" not in w.states
 
 
-def test_services_lost_together_are_reported_in_one_poll():
-    """A cut link: one heartbeat times out while the other's is already late -> both at once."""
-    from services.voice.watchdog import Watchdog
-
-    now = [0.0]
+def _cut_link(now: list[float]) -> Watchdog:
+    """Two services up; at 1.6 s obstacles' beat is 1.6 s old (timed out), crossroad's 1.2 s (late,
+    not timed out): a cut link, as the voice node sees it."""
     w = Watchdog(["obstacles", "crossroad"], heartbeat_timeout_s=1.5, clock=lambda: now[0])
     for s in ("obstacles", "crossroad"):
         w.on_alive(s, True)
@@ -91,9 +89,15 @@ def test_services_lost_together_are_reported_in_one_poll():
     now[0] = 0.4
     w.on_health("crossroad", "ok")
     assert w.poll() == []
-    now[0] = 1.6  # obstacles' beat is 1.6 s old (timed out), crossroad's 1.2 s (late, not timed out)
-    kinds = {(t.service, t.kind) for t in w.poll()}
-    assert kinds == {("obstacles", "stopped"), ("crossroad", "stopped")}
+    now[0] = 1.6
+    return w
+
+
+def test_services_lost_together_are_reported_in_one_poll():
+    """A cut link: one heartbeat times out while the other's is already late -> both at once."""
+    now = [0.0]
+    w = _cut_link(now)
+    assert {(t.service, t.kind) for t in w.poll()} == {("obstacles", "stopped"), ("crossroad", "stopped")}
 
 
 def test_a_late_beat_alone_is_not_a_loss():
@@ -116,14 +120,7 @@ def test_a_service_swept_down_comes_back_only_with_a_new_beat():
     nor a second "stopped" at the timeout (heard in the compose replay: "Warning: obstacle
     detection and distance tracking stopped" said twice)."""
     now = [0.0]
-    w = Watchdog(["obstacles", "crossroad"], heartbeat_timeout_s=1.5, clock=lambda: now[0])
-    for s in ("obstacles", "crossroad"):
-        w.on_alive(s, True)
-    w.on_health("obstacles", "ok")
-    now[0] = 0.4
-    w.on_health("crossroad", "ok")
-    assert w.poll() == []
-    now[0] = 1.6
+    w = _cut_link(now)
     assert {(t.service, t.kind) for t in w.poll()} == {("obstacles", "stopped"), ("crossroad", "stopped")}
     for now[0] in (1.7, 1.8, 2.0, 3.0, 6.0):  # no beat comes while the link is cut
         assert w.poll() == [], now[0]
