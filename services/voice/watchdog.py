@@ -131,7 +131,8 @@ class Watchdog:
                 continue
             age = now - st.last_beat_s
             if age > LATE_BEATS * st.beat_period_s:
-                st.up, st.why_down, st.down_at_s = False, f"heartbeat late ({age:.1f} s) as another service stopped", now
+                st.up, st.down_at_s = False, now
+                st.why_down = f"heartbeat late ({age:.1f} s) as another service stopped"
                 out.append(Transition(service, "stopped", st.why_down))
         return out
 
