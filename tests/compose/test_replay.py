@@ -27,6 +27,7 @@ import pytest
 from tests.compose.conftest import (BELTPACK_SERVICES, DEVICE, HEADSET_SERVICES, REPO, observed, require_services,
                                     wait_exit)
 from services.capture.sim.presets import time_to_zone_s
+from services.voice.phrases import ENGLISH
 from tests.compose.recordings import ensure_walk, walk_preset
 
 pytestmark = pytest.mark.compose
@@ -329,8 +330,11 @@ def test_link_cut_mid_walk(services, walk):
     back = [(t, s) for t, s in said(lines, "crossing assistant is back") if t >= t_back]
     assert back, f"when the link returns the headset must say the crossing assistant is back:\n{story}"
     assert back[0][0] - t_back <= RECOVER_WITHIN_S, f"back {back[0][0] - t_back:.1f} s after the link:\n{story}"
-    false_back = [(t, s) for t, s in said(lines, " is back") if t_cut < t < t_back]
-    assert not false_back, f"a service was said to be back while the link was cut: {false_back}\n{story}"
+    # (a headset service swept down as "late" on two busy cores may truly come back meanwhile)
+    beltpack_names = [ENGLISH.services[s].lower() for s in BELTPACK_SERVICES]
+    false_back = [(t, s) for t, s in said(lines, " is back") if t_cut < t < t_back
+                  and any(name in s.lower() for name in beltpack_names)]
+    assert not false_back, f"a belt-pack service was said to be back while the link was cut: {false_back}\n{story}"
     crosses_offline = [(t, s) for t, s in said(lines, category="cross") + said(lines, "cross now")
                        if t_cut <= t <= back[0][0]]
     assert not crosses_offline, f"CROSS said while the crossing assistant was offline: {crosses_offline}"
