@@ -160,7 +160,8 @@ def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.nda
     has_z = z_now > 0
     sig_z = depth_sigma_m(np.where(has_z, z_now, 1.0))
     for it in range(iterations):
-        X = P @ T[:3, :3].T + T[:3, 3]
+        RP = P @ T[:3, :3].T
+        X = RP + T[:3, 3]
         x, y, z = X[:, 0], X[:, 1], np.maximum(X[:, 2], 1e-6)
         uv = np.column_stack([fx * x / z + intr.cx, fy * y / z + intr.cy])
         r_uv = (uv - p) / PIXEL_SIGMA_PX
@@ -184,7 +185,7 @@ def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.nda
             J = np.concatenate([J_uv.reshape(-1, 6), J_z])
         else:
             # the point moved along its ray by one unit of depth: dX = R P / P_z
-            dX = (P @ T[:3, :3].T) / np.maximum(P[:, 2:3], 1e-6)
+            dX = RP / np.maximum(P[:, 2:3], 1e-6)
             a = np.column_stack([np.einsum("nij,nj->ni", Ju, dX) / PIXEL_SIGMA_PX,
                                  np.where(has_z, dX[:, 2] / sig_z, 0.0)]) * ref_sigma_m[:, None]
             r3, J3 = whiten_rank_one(np.column_stack([r_uv, r_z]),
