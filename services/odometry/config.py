@@ -44,6 +44,9 @@ class OdometryConfig:
     #: The refinement accounts for the noise of the keyframe depth of each point (flow.py,
     #: refine_with_depth's ref_sigma_m) instead of taking the keyframe's 3-D points as exact.
     ref_depth_noise: bool = True
+    #: After an ORB fallback, re-track the previous frame's corners from the ORB pose and solve
+    #: again from all of them (flow._guided_step).
+    guided_retrack: bool = True
 
     # --- method 1: X-shape ----------------------------------------------------------------
     xshape_points: int = 41  # samples per diagonal of the X

@@ -57,6 +57,16 @@ RANSAC_CONFIDENCE = 0.999
 RANSAC_SEED = 20261213
 #: Fewer reference surface points than this (a blank view, no depth): no dense terms.
 DENSE_MIN_POINTS = 200
+#: Re-tracking from a pose (wide baselines): flow starts at the predicted pixel, so few pyramid
+#: levels; a corner found farther than GUIDED_GATE_PX from its prediction is another corner.
+GUIDED_LK_LEVELS = 2
+GUIDED_GATE_PX = 12.0
+#: ... corners of the previous frame sought in the part of it still in view, this many, this far
+#: apart (denser than a normal scan: the part may be a quarter of the image), this far from
+#: the edges of this frame (a patch must fit).
+GUIDED_FEATURES = 400
+GUIDED_MIN_DISTANCE_PX = 8
+GUIDED_BORDER_PX = 8
 #: Confidence reaches 1 at this many inliers.
 FULL_CONFIDENCE_INLIERS = 80
 
@@ -431,10 +441,77 @@ class FlowOdometry:
             T_cur_prev = refine_with_depth(T_cur_prev, P[inl], p1[ok][inl], z1[inl], self.intr,
                                            dense=self._dense(self.prev_depth, depth_m, int(inl.sum())),
                                            ref_sigma_m=self._ref_sigma(P[inl]))
-        n_inl = int(inl.sum())
+        n_inl, n_all = int(inl.sum()), int(ok.sum())
+        reason = "flow lost: ORB matching"
+        if cfg.guided_retrack:
+            guided = self._guided_step(gray, depth_m, T_cur_prev, P[inl], p1[ok][inl])
+            if guided is not None and guided[1] > n_inl:
+                T_cur_prev, n_inl, n_all = guided
+                reason += f", {n_inl} points with corners re-tracked from its pose"
         # a fallback result is less certain than a tracked one (weaker geometry, wider baseline)
-        conf = 0.8 * self._confidence(n_inl, int(ok.sum()))
-        return FlowResult(True, se3.inv(T_cur_prev), conf, n_inl, int(ok.sum()), "flow lost: ORB matching", "orb")
+        conf = 0.8 * self._confidence(n_inl, n_all)
+        return FlowResult(True, se3.inv(T_cur_prev), conf, n_inl, n_all, reason, "orb")
+
+    def _guided_step(self, gray, depth_m, T_cur_prev, P_orb, p_orb) -> tuple[np.ndarray, int, int] | None:
+        """Wide baselines: ORB gives few matches (tens), so a coarse pose. With it, corners of the
+        previous frame are predicted in this one (their depth, the pose) and found there by
+        optical flow started at the prediction, on the previous image turned by the pose's
+        rotation (so the patches only shift); the pose is solved again from them and the ORB
+        inliers (``P_orb``, ``p_orb``). Corners are sought only where the previous frame's
+        depth says they are still in view (a wide baseline keeps a fraction of the view)."""
+        cfg = self.cfg
+        intr = self.intr
+        h, w = gray.shape
+        z_all = self.prev_depth.astype(np.float64)
+        vv, uu = np.nonzero((z_all >= cfg.min_depth_m) & (z_all <= cfg.max_depth_m))
+        X_all = backproject(np.column_stack([uu, vv]).astype(np.float64), z_all[vv, uu], intr)
+        X_all = X_all @ T_cur_prev[:3, :3].T + T_cur_prev[:3, 3]
+        q_all = project(X_all, intr)
+        m = GUIDED_BORDER_PX
+        seen = (X_all[:, 2] > cfg.min_depth_m) & (q_all[:, 0] >= m) & (q_all[:, 0] < w - m) \
+            & (q_all[:, 1] >= m) & (q_all[:, 1] < h - m)
+        mask = np.zeros((h, w), np.uint8)
+        mask[vv[seen], uu[seen]] = 255
+        p0 = cv2.goodFeaturesToTrack(self.prev_gray, GUIDED_FEATURES, cfg.feature_quality, GUIDED_MIN_DISTANCE_PX,
+                                     mask=mask, blockSize=5)
+        if p0 is None:
+            return None
+        p0 = p0.reshape(-1, 2).astype(np.float32)
+        z0 = sample_depth(self.prev_depth, p0, cfg.min_depth_m, cfg.max_depth_m)
+        ok = z0 > 0
+        if ok.sum() < cfg.min_inliers:
+            return None
+        p0, P = p0[ok], backproject(p0[ok], z0[ok], intr)
+        X = P @ T_cur_prev[:3, :3].T + T_cur_prev[:3, 3]
+        front = X[:, 2] > cfg.min_depth_m
+        p0, P, X = p0[front], P[front], X[front]
+        if len(p0) < cfg.min_inliers:
+            return None
+        pred = project(X, intr).astype(np.float32)
+        K = intr.K()
+        H = K @ T_cur_prev[:3, :3] @ np.linalg.inv(K)  # previous pixel -> this one, for a point at infinity
+        warped = cv2.warpPerspective(self.prev_gray, H, (w, h), flags=cv2.INTER_LINEAR)
+        q0 = cv2.perspectiveTransform(p0.reshape(-1, 1, 2).astype(np.float64), H).astype(np.float32)
+        lk = dict(winSize=(cfg.lk_window_px, cfg.lk_window_px), maxLevel=GUIDED_LK_LEVELS,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(warped, gray, q0, pred.reshape(-1, 1, 2).copy(),
+                                             flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, warped, p1, q0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        p1 = p1.reshape(-1, 2)
+        fb = np.linalg.norm((back - q0).reshape(-1, 2), axis=1)
+        inside = (p1[:, 0] >= 0) & (p1[:, 0] < w) & (p1[:, 1] >= 0) & (p1[:, 1] < h)
+        good = ((st.ravel() == 1) & (st2.ravel() == 1) & (fb < cfg.fb_max_px) & inside
+                & (np.linalg.norm(p1 - pred, axis=1) < GUIDED_GATE_PX))
+        P_all, p_all = np.vstack([P_orb, P[good]]), np.vstack([p_orb, p1[good]])
+        T, inl = pnp_ransac(P_all, p_all, intr, cfg.ransac_reproj_px)
+        if T is None or inl.sum() < cfg.min_inliers:
+            return None
+        Pg, pg = P_all[inl], p_all[inl]
+        if cfg.refine_depth:
+            z1 = sample_depth(depth_m, pg, cfg.min_depth_m, cfg.max_depth_m)
+            T = refine_with_depth(T, Pg, pg, z1, intr, dense=self._dense(self.prev_depth, depth_m, len(Pg)),
+                                  ref_sigma_m=self._ref_sigma(Pg))
+        return T, int(inl.sum()), len(P_all)
 
     def _paper_rotate_only(self, R_kf_cur: np.ndarray) -> None:
         self.T_kf_prev = se3.make(R_kf_cur, self.T_kf_prev[:3, 3])

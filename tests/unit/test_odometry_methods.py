@@ -51,6 +51,26 @@ def test_flow_falls_back_to_descriptors_on_a_wide_baseline(corridor):
     assert t_err < 0.02 and r_err < 0.5
 
 
+def test_wide_baseline_pose_is_solved_again_from_corners_retracked_from_the_orb_pose(corridor):
+    # ORB alone matches a fraction of the corners on a wide baseline; re-tracking the previous
+    # frame's corners from its pose (guided_retrack) solves the pose from many more
+    intr, scene = corridor
+    T1 = se3.make(se3.exp_so3([0.0, math.radians(15), 0.0]), [0.1, 0.0, 0.4])
+    c0, d0 = scene.render(np.eye(4))
+    c1, d1 = scene.render(T1)
+    out = {}
+    for guided in (False, True):
+        fo = FlowOdometry(intr, OdometryConfig(guided_retrack=guided))
+        fo.step(c0, d0, 0)
+        r = fo.step(c1, d1, int(1e9))
+        assert r.ok and r.source == "orb"
+        out[guided] = (r.inliers, *se3.relative_error(np.eye(4), r.T_prev_cur, np.eye(4), T1))
+    (n_orb, t_orb, r_orb), (n_guided, t_guided, r_guided) = out[False], out[True]
+    assert n_guided > 2 * n_orb
+    assert t_guided < 0.004 and r_guided < 0.05
+    assert t_guided < t_orb / 2 and r_guided < r_orb / 2
+
+
 def test_flow_paper_mode_forward_with_gyro(corridor):
     intr, scene = corridor
     T1 = _motion(forward_m=0.05, yaw_deg=1.0, pitch_deg=0.0, side_m=0.0)
