@@ -93,8 +93,8 @@ def drive(bus, trials: int, warmup_s: float = 3.0) -> dict:
     from schemas.messages import CameraInfo, Header, ImuBatch
 
     frames, accel, units, intr = render_frames()
-    info = CameraInfo(Header(0, time.time_ns(), "front"), "front", intr.width, intr.height, intr.fx, intr.fy,
-                      intr.cx, intr.cy, depth_units_m=units)
+    info = CameraInfo(Header(0, time.time_ns(), "front"), "front", intr.width, intr.height, intr.fx_px, intr.fy_px,
+                      intr.cx_px, intr.cy_px, depth_units_m=units)
     events: list[tuple[int, dict]] = []
     lock = threading.Lock()
 

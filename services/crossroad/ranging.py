@@ -26,6 +26,7 @@ from typing import Callable, Literal
 import numpy as np
 
 from services.crossroad.tracker import TrackState
+from wayguide.geometry import Intrinsics
 
 #: Per-class height prior (m, 1 sigma). Cars 1.4-1.7 m, SUVs and pickups up to 1.9 m; trucks and
 #: buses vary most. A bicycle or motorcycle with its rider.
@@ -59,21 +60,6 @@ CUT_EDGE_PX = 2.0
 CUT_EDGE_REL = 0.1
 
 Direction = Literal["left_to_right", "right_to_left", "towards", "away", "unknown"]
-
-
-@dataclass
-class Intrinsics:
-    width: int
-    height: int
-    fx_px: float
-    fy_px: float
-    cx_px: float
-    cy_px: float
-
-    @classmethod
-    def from_fov(cls, width: int, height: int, hfov_deg: float) -> "Intrinsics":
-        f = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
-        return cls(width, height, f, f, width / 2, height / 2)
 
 
 @dataclass

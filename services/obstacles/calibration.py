@@ -76,7 +76,7 @@ def calibrate_looking_down(depth_m: np.ndarray, intr: Intrinsics, up: np.ndarray
     ok = (sub > MIN_CALIB_DEPTH_M) & (sub < MAX_CALIB_DEPTH_M)
     vs, us = np.nonzero(ok)
     z = sub[ok].astype(np.float64)
-    pts = np.stack([(us * s - intr.cx) / intr.fx * z, (vs * s - intr.cy) / intr.fy * z, z], axis=1)
+    pts = np.stack([(us * s - intr.cx_px) / intr.fx_px * z, (vs * s - intr.cy_px) / intr.fy_px * z, z], axis=1)
     if up is None:
         # The paper's way: looking straight down, the depth is the height (mean of valid depth).
         h0 = float(np.median(z))

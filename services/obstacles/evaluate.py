@@ -390,7 +390,7 @@ def _run_mcap(path: Path, runner: Runner, scorer: Scorer) -> None:
             log.error("skipping a malformed %s message: %s", suffix, exc)
             continue
         if suffix == "camera/front/info":
-            runner.intrinsics(Intrinsics.from_camera_info(msg))
+            runner.intrinsics(Intrinsics.coerce(msg))
             runner.att.rotation = np.asarray(msg.imu_to_camera_rotation, float).reshape(3, 3)
         elif suffix == "camera/front/imu":
             runner.att.update(msg.stamps_ns, msg.accel_mps2, msg.gyro_radps)
@@ -432,7 +432,7 @@ def bottom_view_ground_m(q_xyzw, camera_z_m: float, intr: Intrinsics | None) -> 
     R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                   [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                   [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-    d = R @ np.array([0.0, (intr.height - 1 - intr.cy) / intr.fy, 1.0])
+    d = R @ np.array([0.0, (intr.height - 1 - intr.cy_px) / intr.fy_px, 1.0])
     if d[2] >= -1e-6:
         return None
     t = camera_z_m / -d[2]

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.obstacles.attitude import angles_from_up
+from wayguide.geometry import Intrinsics
 
 log = logging.getLogger(__name__)
 
@@ -60,32 +61,6 @@ UNCALIBRATED_HEIGHT_SIGMA_M = 0.3
 #: Depth cells are not independent measurements (stereo matching windows, smooth error
 #: patterns): against the prior the data weigh as at most this many independent points.
 FIT_EFFECTIVE_POINTS = 200
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    @classmethod
-    def from_camera_info(cls, info) -> "Intrinsics":
-        return cls(info.width, info.height, info.fx_px, info.fy_px, info.cx_px, info.cy_px)
-
-    def grid(self, step: int) -> "Intrinsics":
-        """Intrinsics of the image block-averaged by ``step`` (cell centres)."""
-        w, h = self.width // step, self.height // step
-        return Intrinsics(w, h, self.fx / step, self.fy / step,
-                          (self.cx + 0.5) / step - 0.5, (self.cy + 0.5) / step - 0.5)
-
-    def rays(self) -> tuple[np.ndarray, np.ndarray]:
-        """Normalised ray coordinates x_n (1 x W) and y_n (H x 1): r = (x_n, y_n, 1)."""
-        xs = ((np.arange(self.width, dtype=np.float32) - self.cx) / self.fx)[None, :]
-        ys = ((np.arange(self.height, dtype=np.float32) - self.cy) / self.fy)[:, None]
-        return xs, ys
 
 
 @dataclass

@@ -121,11 +121,11 @@ class ObstaclesNode:
 
     # -- work -------------------------------------------------------------------------------
     def _ensure_detector(self, info: CameraInfo) -> ObstacleDetector:
-        intr = Intrinsics.from_camera_info(info)
+        intr = Intrinsics.coerce(info)
         if self.detector is None or self.detector.intr != intr:
             self.detector = ObstacleDetector(self.cfg, intr, self.height_m, self.calibrated, self.travel)
             self.attitude.rotation = np.asarray(info.imu_to_camera_rotation, float).reshape(3, 3)
-            log.info("obstacles: %dx%d fx %.1f, camera height %.3f m (%s)", intr.width, intr.height, intr.fx,
+            log.info("obstacles: %dx%d fx %.1f, camera height %.3f m (%s)", intr.width, intr.height, intr.fx_px,
                      self.detector.camera_height_m, "calibrated" if self.calibrated else "assumed")
         return self.detector
 

@@ -56,7 +56,7 @@ class Surface:
 
 def _rays_times_depth(u: np.ndarray, v: np.ndarray, z: np.ndarray, intr) -> np.ndarray:
     """Pixels (any shape) with depth -> camera-frame points, stacked on a last axis of 3."""
-    return np.stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z], axis=-1)
+    return np.stack([(u - intr.cx_px) / intr.fx_px * z, (v - intr.cy_px) / intr.fy_px * z, z], axis=-1)
 
 
 def _grid_points(depth_m: np.ndarray, intr, step: int, min_m: float, max_m: float) -> np.ndarray:
@@ -105,7 +105,7 @@ def surface(depth_m: np.ndarray, intr, min_m: float, max_m: float) -> Surface:
     ok &= norm > 0
     n = n / np.maximum(norm, 1e-12)[..., None]
     n = np.where((np.sum(n * C, axis=2) > 0)[..., None], -n, n)  # face the camera
-    return Surface(C, n, ok, intr.fx / s, intr.fy / s, (intr.cx - s // 2) / s, (intr.cy - s // 2) / s)
+    return Surface(C, n, ok, intr.fx_px / s, intr.fy_px / s, (intr.cx_px - s // 2) / s, (intr.cy_px - s // 2) / s)
 
 
 def gate_m(iteration: int) -> float:

@@ -59,7 +59,7 @@ class FrameFit:
         self.cfg = cfg or OdometryConfig()
         self.scale0 = self.cfg.fit_width_px / float(intr.width)
         self.prev: list[tuple[np.ndarray, np.ndarray]] | None = None  # per level (gray float32, depth)
-        self.levels = [intr.scaled(self.scale0 / (2 ** k)) for k in range(self.cfg.fit_levels)]
+        self.levels = [intr.resized(self.scale0 / (2 ** k)) for k in range(self.cfg.fit_levels)]
 
     def reset(self) -> None:
         self.prev = None
@@ -122,23 +122,23 @@ class FrameFit:
 
     @staticmethod
     def _warp(li: Intrinsics, u, v, z, theta, roll):
-        x, y = (u - li.cx) / li.fx, (v - li.cy) / li.fy
+        x, y = (u - li.cx_px) / li.fx_px, (v - li.cy_px) / li.fy_px
         X = np.column_stack([x * z, y * z, z])
         R = _rot(theta[2], theta[1], roll)
         Xc = (X - np.array([0.0, 0.0, theta[0]])) @ R  # R^T (X - t), row form
         zc = np.maximum(Xc[:, 2], 1e-3)
-        return li.fx * Xc[:, 0] / zc + li.cx, li.fy * Xc[:, 1] / zc + li.cy
+        return li.fx_px * Xc[:, 0] / zc + li.cx_px, li.fy_px * Xc[:, 1] / zc + li.cy_px
 
     def _solve(self, li, g0, d0, g1, theta, roll):
         pts = self._points(li, g0, d0)
         if pts is None:
             return None
         u, v, z, gx, gy, i0 = pts
-        x, y = (u - li.cx) / li.fx, (v - li.cy) / li.fy
+        x, y = (u - li.cx_px) / li.fx_px, (v - li.cy_px) / li.fy_px
         # constant (inverse-compositional style) Jacobian of the warp at small motion
-        du_dd, dv_dd = (u - li.cx) / z, (v - li.cy) / z
-        du_dyaw, dv_dyaw = -li.fx * (1 + x * x), -li.fy * x * y
-        du_dpitch, dv_dpitch = li.fx * x * y, li.fy * (1 + y * y)
+        du_dd, dv_dd = (u - li.cx_px) / z, (v - li.cy_px) / z
+        du_dyaw, dv_dyaw = -li.fx_px * (1 + x * x), -li.fy_px * x * y
+        du_dpitch, dv_dpitch = li.fx_px * x * y, li.fy_px * (1 + y * y)
         J = np.column_stack([gx * du_dd + gy * dv_dd, gx * du_dyaw + gy * dv_dyaw, gx * du_dpitch + gy * dv_dpitch,
                              np.ones_like(u)])
         theta = theta.copy()

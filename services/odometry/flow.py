@@ -95,17 +95,17 @@ def sample_depth(depth_m: np.ndarray, pts: np.ndarray, min_m: float, max_m: floa
 
 
 def backproject(pts: np.ndarray, z: np.ndarray, intr: Intrinsics) -> np.ndarray:
-    return np.column_stack([(pts[:, 0] - intr.cx) * z / intr.fx, (pts[:, 1] - intr.cy) * z / intr.fy, z])
+    return np.column_stack([(pts[:, 0] - intr.cx_px) * z / intr.fx_px, (pts[:, 1] - intr.cy_px) * z / intr.fy_px, z])
 
 
 def project(P: np.ndarray, intr: Intrinsics) -> np.ndarray:
     z = np.where(np.abs(P[:, 2]) < 1e-9, 1e-9, P[:, 2])
-    return np.column_stack([intr.fx * P[:, 0] / z + intr.cx, intr.fy * P[:, 1] / z + intr.cy])
+    return np.column_stack([intr.fx_px * P[:, 0] / z + intr.cx_px, intr.fy_px * P[:, 1] / z + intr.cy_px])
 
 
 def rotate_pixels(pts: np.ndarray, R_to_from: np.ndarray, intr: Intrinsics) -> np.ndarray:
     """Where pixels land after a pure rotation (``R_to_from`` maps 'from' camera vectors to 'to')."""
-    rays = np.column_stack([(pts[:, 0] - intr.cx) / intr.fx, (pts[:, 1] - intr.cy) / intr.fy, np.ones(len(pts))])
+    rays = np.column_stack([(pts[:, 0] - intr.cx_px) / intr.fx_px, (pts[:, 1] - intr.cy_px) / intr.fy_px, np.ones(len(pts))])
     r = rays @ R_to_from.T
     return project(r, intr)
 
@@ -166,14 +166,14 @@ def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.nda
     if dense is not None:
         iterations = max(iterations, DENSE_ITERATIONS)
     T = T.copy()
-    fx, fy = intr.fx, intr.fy
+    fx, fy = intr.fx_px, intr.fy_px
     has_z = z_now > 0
     sig_z = depth_sigma_m(np.where(has_z, z_now, 1.0))
     for it in range(iterations):
         RP = P @ T[:3, :3].T
         X = RP + T[:3, 3]
         x, y, z = X[:, 0], X[:, 1], np.maximum(X[:, 2], 1e-6)
-        uv = np.column_stack([fx * x / z + intr.cx, fy * y / z + intr.cy])
+        uv = np.column_stack([fx * x / z + intr.cx_px, fy * y / z + intr.cy_px])
         r_uv = (uv - p) / PIXEL_SIGMA_PX
         # d(uv)/dX
         Ju = np.zeros((len(P), 2, 3))
@@ -528,8 +528,8 @@ class FlowOdometry:
                               f"only {n_good} tracks: rescan", "paper")
         # remove the head rotation: where the track would be had the camera kept the keyframe's attitude
         p = rotate_pixels(tracked[good], R_kf_cur, self.intr)
-        y_old = self.kf_uv[good][:, 1] - self.intr.cy
-        y_new = p[:, 1] - self.intr.cy
+        y_old = self.kf_uv[good][:, 1] - self.intr.cy_px
+        y_new = p[:, 1] - self.intr.cy_px
         z_old = self.kf_P[good][:, 2]
         usable = (np.abs(y_old) > PAPER_MIN_OFFSET_PX) & (np.sign(y_old) == np.sign(y_new)) & (np.abs(y_new) > 1.0)
         if usable.sum() < 2:  # the paper: at least 2 points or rescan

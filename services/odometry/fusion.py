@@ -143,7 +143,7 @@ class Odometer:
             self.gyrofusion.predict(dt_s)
             R_gyro_corr = self.gyrofusion.corrected(R_gyro, self.attitude.bias, dt_s)
             if step is not None and method == "flow" and ok:
-                sigma = visual_rotation_sigma_rad(self.last_flow_inliers, self.intr.fx, PIXEL_SIGMA_PX)
+                sigma = visual_rotation_sigma_rad(self.last_flow_inliers, self.intr.fx_px, PIXEL_SIGMA_PX)
                 R_use, passed = self.gyrofusion.fuse(R_gyro_corr, step[:3, :3], sigma, dt_s)
                 self.gyro_checked["passed" if passed else "failed"] += 1
                 if not passed:

@@ -18,6 +18,7 @@ import numpy as np
 
 from services.odometry import pose as se3
 from wayguide.errors import InputError
+from wayguide.geometry import Intrinsics
 
 log = logging.getLogger(__name__)
 
@@ -31,24 +32,6 @@ ASSOCIATE_MAX_DT_S = 0.02
 GT_MAX_DT_S = 0.02
 
 ImuSample = tuple[int, tuple[float, float, float] | None, tuple[float, float, float] | None]
-
-
-@dataclass
-class Intrinsics:
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    def K(self) -> np.ndarray:
-        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
-
-    def scaled(self, factor: float) -> "Intrinsics":
-        """Intrinsics of the image resized by ``factor`` (pixel centres kept)."""
-        return Intrinsics(int(round(self.width * factor)), int(round(self.height * factor)), self.fx * factor,
-                          self.fy * factor, (self.cx + 0.5) * factor - 0.5, (self.cy + 0.5) * factor - 0.5)
 
 
 @dataclass

@@ -166,7 +166,7 @@ class OdometryNode:
         if went_back:  # a replay looped or the camera restarted: start a new odometry frame
             self.counters["restarts"] += 1
             log.warning("odometry: frame time went back by %.1f s: restarting", (self.odo.prev_stamp_ns - stamp) * 1e-9)
-        if went_back or self.odo is None or (self.odo.intr.width, self.odo.intr.fx) != (info.width, info.fx_px):
+        if went_back or self.odo is None or (self.odo.intr.width, self.odo.intr.fx_px) != (info.width, info.fx_px):
             intr = Intrinsics(info.width, info.height, info.fx_px, info.fy_px, info.cx_px, info.cy_px)
             self.odo = Odometer(intr, self.cfg)
             log.info("odometry: started with %s, method %s", intr, self.cfg.method)

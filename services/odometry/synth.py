@@ -56,7 +56,7 @@ class Scene:
         self.intr = intr
         self.textures = {p.texture_seed: make_texture(p.texture_seed) for p in planes}  # cached, read-only
         v, u = np.mgrid[0:intr.height, 0:intr.width].astype(np.float64)
-        self.rays = np.dstack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)]).reshape(-1, 3)
+        self.rays = np.dstack([(u - intr.cx_px) / intr.fx_px, (v - intr.cy_px) / intr.fy_px, np.ones_like(u)]).reshape(-1, 3)
 
     def render(self, T_w_c: np.ndarray, t_s: float = 0.0, brightness: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(BGR uint8, depth metres float32) seen from camera pose T_w_c at time t_s."""

@@ -66,8 +66,8 @@ def detect_wall(depth_m: np.ndarray, intr: Intrinsics, cfg: OdometryConfig, patt
     frac = float(valid.mean())
     if frac < cfg.xshape_min_valid:
         return None, f"no surface in range ({frac:.0%} of the X has depth under {cfg.xshape_max_range_m} m)"
-    X = np.column_stack([(pattern[valid, 0] - intr.cx) * z[valid] / intr.fx,
-                         (pattern[valid, 1] - intr.cy) * z[valid] / intr.fy, z[valid]])
+    X = np.column_stack([(pattern[valid, 0] - intr.cx_px) * z[valid] / intr.fx_px,
+                         (pattern[valid, 1] - intr.cy_px) * z[valid] / intr.fy_px, z[valid]])
     c = X.mean(axis=0)
     _, _, vt = np.linalg.svd(X - c)
     n = vt[2]

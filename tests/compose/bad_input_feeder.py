@@ -49,8 +49,8 @@ def main() -> int:
         while time.monotonic() < end:
             now = time.time_ns()
             hdr = Header(seq, now, "front")
-            bus.publish("camera/front/info", CameraInfo(hdr, "front", intr.width, intr.height, intr.fx, intr.fy,
-                                                        intr.cx, intr.cy, depth_units_m=0.001))
+            bus.publish("camera/front/info", CameraInfo(hdr, "front", intr.width, intr.height, intr.fx_px, intr.fy_px,
+                                                        intr.cx_px, intr.cy_px, depth_units_m=0.001))
             bus.publish("camera/front/imu", ImuBatch(hdr, [now], [accel], [[0.0, 0.0, 0.0]]))
             good_depth = depth_msg(hdr, depth, 0.001).encode()
             good_color = color_msg(hdr, color).encode()

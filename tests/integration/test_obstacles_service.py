@@ -74,7 +74,7 @@ def test_box_ahead_over_zenoh(service):
     T = camera_pose(0, 0, 1.6, 0, 40, 2)
     raw = np.round(render_depth(Scene(boxes=[(-0.25, 0.25, 1.3, 1.6, 0, 0.4)]), T) * 1000).astype(np.uint16)
     g = D455_640
-    info = CameraInfo(header(0, "camera_front"), "front", g.width, g.height, g.fx, g.fy, g.cx, g.cy,
+    info = CameraInfo(header(0, "camera_front"), "front", g.width, g.height, g.fx_px, g.fy_px, g.cx_px, g.cy_px,
                       depth_units_m=0.001)
     accel = accel_at_rest(T).tolist()
 

@@ -70,7 +70,7 @@ def test_mcap_recording_is_scored_against_sim_truth(tmp_path):
         # Recorded in the simulator's order: depth before the frame's info and IMU.
         w.write(dev + "camera/front/depth", im.depth_msg(header(k, "camera_front", stamp), raw, 0.001).encode(), stamp)
         w.write(dev + "camera/front/info", CameraInfo(header(k, "camera_front", stamp), "front", g.width, g.height,
-                                                      g.fx, g.fy, g.cx, g.cy).encode(), stamp)
+                                                      g.fx_px, g.fy_px, g.cx_px, g.cy_px).encode(), stamp)
         w.write(dev + "camera/front/imu", ImuBatch(header(k, "imu", stamp), [stamp], [a], [[0.0, 0, 0]]).encode(), stamp)
         w.write(dev + "sim/truth", SimTruth(header(k, "world", stamp), "test", [0, 0, 1.6], [0, 0, 0, 1], 0.0,
                                             truth).encode(), stamp)

@@ -116,12 +116,11 @@ def test_online_calibration_adopts_refreshes_and_says_a_stale_height():
 def test_offline_eval_calibrates_like_the_node():
     # No height given: the evaluator starts uncalibrated and adopts the floor's height from the
     # depth fits, as the node does (it used to stay "uncalibrated" for a whole walk).
-    from services.obstacles.floor import Intrinsics
 
     T = camera_pose(0, 0, 1.52, 0, 40, 2)
     depth = render_depth(Scene(), T)
     runner = Runner(ObstaclesConfig(user_height_m=1.85))
-    runner.intrinsics(Intrinsics(*[getattr(D455_640, f) for f in ("width", "height", "fx", "fy", "cx", "cy")]))
+    runner.intrinsics(D455_640)
     from services.obstacles.synth import accel_at_rest
 
     a = accel_at_rest(T)
@@ -236,11 +235,10 @@ def test_uncalibrated_walk_to_a_kerb_does_not_adopt_the_road_seen_beyond_it():
     # the edge goes below the view and the road is the only ground in view, a plane 13 cm lower.
     # It used to be adopted as the floor (camera "1.73 m" for 1.60 m), and once the user stepped
     # onto the road the road itself was a 13 cm obstacle all around ("Stop. Obstacle ahead").
-    from services.obstacles.floor import Intrinsics
     from services.obstacles.synth import accel_at_rest
 
     runner = Runner(ObstaclesConfig())
-    runner.intrinsics(Intrinsics(*[getattr(D455_640, f) for f in ("width", "height", "fx", "fy", "cx", "cy")]))
+    runner.intrinsics(D455_640)
     scene = Scene(step_y_m=3.0, step_depth_m=0.13)
     frame_ns = 100_000_000
     k = 0

@@ -57,7 +57,7 @@ def _floor_points(pitch, roll, h, noise=0.005, seed=0):
     ys, xs = np.nonzero((d > 0.4) & (d < 4))
     z = d[ys, xs] + np.random.default_rng(seed).normal(0, noise, len(ys))
     g = D455_640
-    p = np.stack([(xs * 8 - g.cx) / g.fx * z, (ys * 8 - g.cy) / g.fy * z, z], axis=1)
+    p = np.stack([(xs * 8 - g.cx_px) / g.fx_px * z, (ys * 8 - g.cy_px) / g.fy_px * z, z], axis=1)
     return p, up_in_camera(T)
 
 

@@ -16,7 +16,7 @@ FRAME_NS = 33_333_333
 
 def info_msg():
     g = D455_640
-    return CameraInfo(header(0, "camera_front", 0), "front", g.width, g.height, g.fx, g.fy, g.cx, g.cy,
+    return CameraInfo(header(0, "camera_front", 0), "front", g.width, g.height, g.fx_px, g.fy_px, g.cx_px, g.cy_px,
                       depth_units_m=0.001)
 
 

@@ -30,7 +30,7 @@ def slambook():
 
 def test_tum_folder_reads_frames_truth_and_calibration(slambook):
     src = TumFolder(slambook)
-    assert (src.intrinsics.fx, src.intrinsics.cy) == (518.0, 253.5)
+    assert (src.intrinsics.fx_px, src.intrinsics.cy_px) == (518.0, 253.5)
     frames = list(src.frames())
     assert len(frames) == 5
     f = frames[0]
@@ -84,4 +84,4 @@ def test_realsense_bag_playback():
     src = open_input(str(bag))
     frames = list(src.frames())
     assert frames and frames[0].color_bgr.shape == (480, 640, 3)
-    assert src.intrinsics.fx > 500 and 0.3 < float(np.median(frames[0].depth_m[frames[0].depth_m > 0])) < 10
+    assert src.intrinsics.fx_px > 500 and 0.3 < float(np.median(frames[0].depth_m[frames[0].depth_m > 0])) < 10

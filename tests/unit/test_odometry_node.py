@@ -40,8 +40,8 @@ def _publish_frame(bus, intr, k, color, depth_m, imu=True):
 
 
 def _info(intr):
-    return CameraInfo(Header(0, T0_NS, "camera_front"), "front", intr.width, intr.height, intr.fx, intr.fy,
-                      intr.cx, intr.cy, depth_units_m=DEPTH_UNITS_M)
+    return CameraInfo(Header(0, T0_NS, "camera_front"), "front", intr.width, intr.height, intr.fx_px, intr.fy_px,
+                      intr.cx_px, intr.cy_px, depth_units_m=DEPTH_UNITS_M)
 
 
 def test_node_publishes_poses_and_mask(frames):

@@ -24,34 +24,7 @@ import cv2
 import numpy as np
 
 from services.capture.sim.world import MIP_LEVELS, NEAR_M, TEXTURE_SIZE, Box, Plane, Primitive, Quad, World
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics; pixel (u, v) integer coordinates are pixel centres."""
-
-    width: int
-    height: int
-    fx_px: float
-    fy_px: float
-    cx_px: float
-    cy_px: float
-
-    @property
-    def hfov_deg(self) -> float:
-        return math.degrees(2 * math.atan(self.width / 2 / self.fx_px))
-
-    @property
-    def vfov_deg(self) -> float:
-        return math.degrees(2 * math.atan(self.height / 2 / self.fy_px))
-
-    def matrix(self) -> np.ndarray:
-        return np.array([[self.fx_px, 0, self.cx_px], [0, self.fy_px, self.cy_px], [0, 0, 1.0]])
-
-    def scaled(self, fx_scale: float = 1.0, fy_scale: float = 1.0, dcx_px: float = 0.0,
-               dcy_px: float = 0.0) -> "Intrinsics":
-        return Intrinsics(self.width, self.height, self.fx_px * fx_scale, self.fy_px * fy_scale,
-                          self.cx_px + dcx_px, self.cy_px + dcy_px)
+from wayguide.geometry import Intrinsics
 
 
 #: D455 colour stream at 640x480 (OV9782 sensor, 4:3 crop of the 1280x800 array): librealsense

@@ -235,8 +235,8 @@ class Simulator:
         def misstate(k: Intrinsics) -> Intrinsics:
             if e <= 0:
                 return k
-            return k.scaled(1 + rng.uniform(-e, e), 1 + rng.uniform(-e, e),
-                            rng.uniform(-e, e) * k.width / 2, rng.uniform(-e, e) * k.height / 2)
+            return k.perturbed(1 + rng.uniform(-e, e), 1 + rng.uniform(-e, e),
+                               rng.uniform(-e, e) * k.width / 2, rng.uniform(-e, e) * k.height / 2)
 
         self.intrinsics = {name: misstate(k) for name, k in self.true_intrinsics.items()}
         self.depth_units_m = 0.001

@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from wayguide.errors import DeviceError
+from wayguide.geometry import Intrinsics
 
 log = logging.getLogger(__name__)
 
@@ -27,42 +28,6 @@ FIRST_BACKOFF_S = 0.5
 
 class FrameError(DeviceError):
     """One frame could not be read or is malformed; the stream itself goes on."""
-
-
-@dataclass
-class Intrinsics:
-    """Pinhole intrinsics in pixels (Brown-Conrady coefficients k1 k2 p1 p2 k3 when known)."""
-
-    width: int
-    height: int
-    fx_px: float
-    fy_px: float
-    cx_px: float
-    cy_px: float
-    model: str = "none"
-    coeffs: list[float] = field(default_factory=list)
-
-    @classmethod
-    def from_fov(cls, width: int, height: int, hfov_deg: float) -> "Intrinsics":
-        """Nominal intrinsics of an uncalibrated camera from its horizontal field of view."""
-        fx = width / 2.0 / math.tan(math.radians(hfov_deg) / 2.0)
-        return cls(width, height, fx, fx, (width - 1) / 2.0, (height - 1) / 2.0)
-
-    @classmethod
-    def from_rs(cls, intr) -> "Intrinsics":
-        """From a ``pyrealsense2.intrinsics``."""
-        model = str(intr.model).split(".")[-1]
-        return cls(intr.width, intr.height, float(intr.fx), float(intr.fy), float(intr.ppx), float(intr.ppy),
-                   model, [float(c) for c in intr.coeffs])
-
-    @classmethod
-    def coerce(cls, obj) -> "Intrinsics":
-        """From anything with width/height/fx_px/fy_px/cx_px/cy_px attributes (the simulator's)."""
-        if isinstance(obj, cls):
-            return obj
-        return cls(int(obj.width), int(obj.height), float(obj.fx_px), float(obj.fy_px), float(obj.cx_px),
-                   float(obj.cy_px), str(getattr(obj, "distortion_model", "none") or "none"),
-                   [float(c) for c in getattr(obj, "coeffs", []) or []])
 
 
 #: One IMU sample in the camera optical frame: (stamp_ns, (ax, ay, az) m/s^2, (gx, gy, gz) rad/s).
