@@ -163,6 +163,8 @@ WALK_COLUMNS = [("walk", "walk", ""), ("method", "method", ""), ("gt_distance_m"
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", default="0,1,2,3,4", help="one seed per walk, in the order of the walks")
+    p.add_argument("--every-seed", action="store_true",
+                   help="run every walk with every seed (a distribution of drift rather than one walk each)")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--quick", action="store_true", help=f"{QUICK_DURATION_S:.0f} s walks (for tuning)")
     p.add_argument("--walks", default=",".join(w for w, *_ in WALKS))
@@ -179,9 +181,10 @@ def main(argv: list[str] | None = None) -> int:
     methods = tuple(m for m in METHODS if m in args.methods.split(","))
     seeds = [int(s) for s in args.seeds.split(",")]
     chosen = [w for w in WALKS if w[0] in args.walks.split(",")]
-    jobs = [(name, seeds[i % len(seeds)], QUICK_DURATION_S if args.quick else dur, methods, {**params, **sim_params},
-             overrides)
-            for i, (name, dur, params) in enumerate(chosen)]
+    pairs = ([(w, s_) for w in chosen for s_ in seeds] if args.every_seed
+             else [(w, seeds[i % len(seeds)]) for i, w in enumerate(chosen)])
+    jobs = [(name, seed, QUICK_DURATION_S if args.quick else dur, methods, {**params, **sim_params}, overrides)
+            for (name, dur, params), seed in pairs]
     print(f"odometry bench: {len(jobs)} walks {[f'{a}:{b}' for a, b, *_ in jobs]}, methods {list(methods)}", flush=True)
     t0 = time.time()
     out = Path(args.out)
@@ -219,6 +222,12 @@ def main(argv: list[str] | None = None) -> int:
             "distance_error_pct_max": max(r["distance_error_pct"] for r in rs),
             "drift_pct_max": max(r["drift_pct"] for r in rs),
             "drift_2d_pct_max": max(r["drift_2d_pct"] for r in rs),
+            # one walk's drift is mostly where a random walk of the heading ended: over many
+            # walks these say more than the maximum
+            "drift_pct_median": float(np.median([r["drift_pct"] for r in rs])),
+            "drift_pct_p90": float(np.percentile([r["drift_pct"] for r in rs], 90)),
+            "walks_drift_under_1pct": f"{sum(r['drift_pct'] < 1.0 for r in rs)}/{len(rs)}",
+            "distance_error_pct_median": float(np.median([r["distance_error_pct"] for r in rs])),
             "ms_per_frame_median": float(np.median([r["ms_per_frame_median"] for r in rs])),
             "ms_per_frame_p99_max": max(r["ms_per_frame_p99"] for r in rs),
             "crashed": [r["walk"] for r in rs if "crashed" in r],
@@ -231,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     print(table([{"method": m, **v} for m, v in summary.items()],
                 [("method", "method", ""), ("distance_error_pct_max", "dist_err_%", ".2f"),
                  ("drift_pct_max", "drift_%", ".2f"), ("drift_2d_pct_max", "drift2d_%", ".2f"),
+                 ("drift_pct_median", "drift_med_%", ".2f"), ("drift_pct_p90", "drift_p90_%", ".2f"),
+                 ("walks_drift_under_1pct", "under_1%", ""),
                  ("ms_per_frame_median", "ms_med", ".1f"), ("ms_per_frame_p99_max", "ms_p99", ".1f")]))
     sb = {} if args.no_slambook else slambook(overrides)
     if sb:
@@ -240,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
                      for p_, q in zip(sb["auto"]["pairs"], sb["flow"]["pairs"])],
                     [("pair", "pair", ""), ("auto_m", "auto_m", ".4f"), ("auto_deg", "auto_deg", ".3f"),
                      ("flow_m", "flow_m", ".4f"), ("flow_deg", "flow_deg", ".3f")]))
-    result = {"seeds": seeds, "partial": False, "overrides": overrides, "sim_params": sim_params,
+    result = {"seeds": seeds, "every_seed": args.every_seed, "partial": False, "overrides": overrides, "sim_params": sim_params,
               "tuned_on": "seeds 100 and up (never the reported ones)", "quick": args.quick,
               "walks": rows, "summary": summary, "slambook2": sb, "wall_s": time.time() - t0,
               "note": "ms per frame measured on a shared 2-core machine with other jobs running: indicative"}
