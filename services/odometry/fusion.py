@@ -44,8 +44,13 @@ from services.odometry.xshape import XShapeOdometry
 
 log = logging.getLogger(__name__)
 
-#: Below this the visual step counts as "not moving" when the IMU also says still (m per frame).
-STILL_STEP_M = 0.01
+#: Below this the visual step counts as "not moving" when the IMU also says still (m per frame):
+#: 3 mm (9 cm/s) is about twice the per-frame translation noise of flow (RMS 1.5-2.8 mm on the
+#: simulated walks, less when still). It must stay below what a walker covers while the IMU
+#: still says "standing": the accelerometer's window lags the first steps, when the walker
+#: already moves 5-12 mm per frame. At 1 cm those steps were lost: -1.2 % distance on the
+#: stop-and-go walk (tuning seed 100), -0.003 % at 3 mm.
+STILL_STEP_M = 0.003
 #: Image mean below this (grey levels) is darkness: no visual method is trusted.
 DARK_MEAN_GRAY = 12.0
 #: Share of pixels with depth under which the frame is "blank / too close" for every method.

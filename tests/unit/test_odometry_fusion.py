@@ -56,6 +56,34 @@ def test_distance_does_not_integrate_jitter_while_standing():
     assert abs(d - 10.0) < 1e-9
 
 
+def test_standing_holds_the_position_but_a_walker_starting_off_is_not_held():
+    """While the IMU says "standing", a visual step of a millimetre is noise (held at zero), but
+    the first steps of a walker starting off (the accelerometer's window lags them) are walked."""
+    intr = default_intrinsics(320, 240)
+    odo = Odometer(intr, OdometryConfig(), "auto")
+    gray = np.full((240, 320, 3), 140, np.uint8)
+    depth = np.full((240, 320), 2.0, np.float32)
+    step_m = {}
+
+    def fake_choose(gray_, depth_, stamp_ns, *rest):
+        step = np.eye(4)
+        step[2, 3] = step_m[round(stamp_ns / FRAME_NS)]
+        return step, "flow", "test step", 1.0, True, None
+
+    odo.process(gray, depth, 0, _imu(0))
+    odo._choose = fake_choose
+    z_m = {}
+    for k in range(1, 41):  # standing: 1 mm of jitter per frame (the detector needs ~0.4 s of IMU)
+        step_m[k] = 0.001
+        z_m[k] = odo.process(gray, depth, k * FRAME_NS, _imu(k)).T_w_c[2, 3]
+    assert odo.is_standing and z_m[40] == z_m[20]
+    for k in range(41, 51):  # starting off at 6 mm per frame; the IMU still looks still
+        step_m[k] = 0.006
+        z_m[k] = odo.process(gray, depth, k * FRAME_NS, _imu(k)).T_w_c[2, 3]
+    assert odo.is_standing
+    assert abs(z_m[50] - z_m[40] - 0.06) < 1e-6
+
+
 def test_a_step_faster_than_walking_is_rejected():
     """Whatever method produced it, a 0.5 m step in one frame (15 m/s) is not walked."""
     intr = default_intrinsics(320, 240)
