@@ -132,6 +132,28 @@ def pnp_ransac(P: np.ndarray, p: np.ndarray, intr: Intrinsics, reproj_px: float,
     return T, (err < reproj_px) & front
 
 
+def track_forward_backward(img0: np.ndarray, img1: np.ndarray, p0: np.ndarray, guess: np.ndarray | None,
+                           window_px: int, levels: int, fb_max_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pyramidal optical flow of ``p0`` (n x 2) from ``img0`` to ``img1``, started at ``guess``
+    where given, checked by flowing back: (positions in img1, n x 2; which are good: found both
+    ways, back within ``fb_max_px`` of the start (drops salt-and-pepper jumps), inside img1)."""
+    lk = dict(winSize=(window_px, window_px), maxLevel=levels,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+    q0 = p0.astype(np.float32).reshape(-1, 1, 2)
+    # (OpenCV 5's Python binding takes no prebuilt pyramids: each call builds its own)
+    if guess is None:
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(img0, img1, q0, None, **lk)
+    else:
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(img0, img1, q0, guess.astype(np.float32).reshape(-1, 1, 2).copy(),
+                                             flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(img1, img0, p1, q0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+    fb = np.linalg.norm((back - q0).reshape(-1, 2), axis=1)
+    p1 = p1.reshape(-1, 2)
+    h, w = img1.shape[:2]
+    inside = (p1[:, 0] >= 0) & (p1[:, 0] < w) & (p1[:, 1] >= 0) & (p1[:, 1] < h)
+    return p1, (st.ravel() == 1) & (st2.ravel() == 1) & (fb < fb_max_px) & inside
+
+
 def huber_weights(r_sigmas: np.ndarray) -> np.ndarray:
     """IRLS weights of whitened residuals: 1 inside HUBER_K sigmas, K/|r| beyond."""
     a = np.abs(r_sigmas)
@@ -331,26 +353,9 @@ class FlowOdometry:
         cfg = self.cfg
         if len(self.tracks) == 0:
             return self.tracks, np.zeros(0, bool)
-        p0 = self.tracks.reshape(-1, 1, 2)
-        win = (cfg.lk_window_px, cfg.lk_window_px)
-        lk = dict(winSize=win, maxLevel=cfg.lk_levels,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
-        # (OpenCV 5's Python binding takes no prebuilt pyramids: each call builds its own)
-        prev_pyr, cur_pyr = self.prev_gray, gray
-        if R_prev_cur is not None:
-            guess = rotate_pixels(self.tracks, R_prev_cur.T, self.intr).astype(np.float32).reshape(-1, 1, 2)
-            p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_pyr, cur_pyr, p0, guess.copy(),
-                                                 flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
-        else:
-            p1, st, _ = cv2.calcOpticalFlowPyrLK(prev_pyr, cur_pyr, p0, None, **lk)
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(cur_pyr, prev_pyr, p1, p0.copy(),
-                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
-        fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
-        p1 = p1.reshape(-1, 2)
-        h, w = gray.shape
-        inside = (p1[:, 0] >= 0) & (p1[:, 0] < w) & (p1[:, 1] >= 0) & (p1[:, 1] < h)
-        good = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < cfg.fb_max_px) & inside
-        return p1, good
+        guess = None if R_prev_cur is None else rotate_pixels(self.tracks, R_prev_cur.T, self.intr)
+        return track_forward_backward(self.prev_gray, gray, self.tracks, guess, cfg.lk_window_px, cfg.lk_levels,
+                                      cfg.fb_max_px)
 
     def _keep(self, tracked: np.ndarray, keep: np.ndarray) -> None:
         self.tracks = tracked[keep]
@@ -492,16 +497,9 @@ class FlowOdometry:
         H = K @ T_cur_prev[:3, :3] @ np.linalg.inv(K)  # previous pixel -> this one, for a point at infinity
         warped = cv2.warpPerspective(self.prev_gray, H, (w, h), flags=cv2.INTER_LINEAR)
         q0 = cv2.perspectiveTransform(p0.reshape(-1, 1, 2).astype(np.float64), H).astype(np.float32)
-        lk = dict(winSize=(cfg.lk_window_px, cfg.lk_window_px), maxLevel=GUIDED_LK_LEVELS,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
-        p1, st, _ = cv2.calcOpticalFlowPyrLK(warped, gray, q0, pred.reshape(-1, 1, 2).copy(),
-                                             flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, warped, p1, q0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
-        p1 = p1.reshape(-1, 2)
-        fb = np.linalg.norm((back - q0).reshape(-1, 2), axis=1)
-        inside = (p1[:, 0] >= 0) & (p1[:, 0] < w) & (p1[:, 1] >= 0) & (p1[:, 1] < h)
-        good = ((st.ravel() == 1) & (st2.ravel() == 1) & (fb < cfg.fb_max_px) & inside
-                & (np.linalg.norm(p1 - pred, axis=1) < GUIDED_GATE_PX))
+        p1, good = track_forward_backward(warped, gray, q0.reshape(-1, 2), pred, cfg.lk_window_px, GUIDED_LK_LEVELS,
+                                          cfg.fb_max_px)
+        good &= np.linalg.norm(p1 - pred, axis=1) < GUIDED_GATE_PX
         P_all, p_all = np.vstack([P_orb, P[good]]), np.vstack([p_orb, p1[good]])
         T, inl = pnp_ransac(P_all, p_all, intr, cfg.ransac_reproj_px)
         if T is None or inl.sum() < cfg.min_inliers:
