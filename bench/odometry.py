@@ -104,6 +104,7 @@ def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
         r["fps"] = float(1000.0 / max(float(np.mean(t)), 1e-6))
         r["methods_chosen"] = dict(odos[m].chosen)
         r["invalid_frames"] = odos[m].invalid
+        r["wall_heading"] = odos[m].summary()["wall_heading"]
         rows.append(r)
     print(f"  {scenario}:{seed} {len(stamps)} frames, {dist:.1f} m, {time.time() - t0:.0f} s", flush=True)
     return {"walk": f"{scenario}:{seed}", "rows": rows}

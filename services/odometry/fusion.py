@@ -36,10 +36,11 @@ import numpy as np
 from services.odometry import pose as se3
 from services.odometry.config import OdometryConfig
 from services.odometry.fit import FrameFit, pitch_yaw_from_rotation, roll_from_rotation
-from services.odometry.flow import PIXEL_SIGMA_PX, FlowOdometry, to_gray
+from services.odometry.flow import PIXEL_SIGMA_PX, FlowOdometry, depth_sigma_m, to_gray
 from services.odometry.gyrofusion import GyroBiasFusion, visual_rotation_sigma_rad
 from services.odometry.imu import AttitudeFilter, GravityAligner, StandingDetector
 from services.odometry.inputs import Intrinsics
+from services.odometry.walls import WallHeading, vertical_plane_directions, yaw_about_vertical
 from services.odometry.xshape import XShapeOdometry
 
 log = logging.getLogger(__name__)
@@ -112,6 +113,7 @@ class Odometer:
         self.last_flow_inliers = 0
         self.gyro_checked = Counter()  # visual rotations that passed / failed the gyro check
         self.gravity = GravityAligner(self.cfg.gravity_window_s, self.cfg.gravity_correct_s)
+        self.walls = WallHeading()
         self.T_w_c: np.ndarray | None = None
         self.meter = DistanceMeter(self.cfg.distance_anchor_m)
         self.chosen: Counter = Counter()
@@ -177,10 +179,20 @@ class Odometer:
             # keep the world level; the position is rotated about the current point (history stays)
             Rc = self.gravity.update(T[:3, :3], T[:3, 3] if ok else None, accel, dt_s)
             T[:3, :3] = Rc @ T[:3, :3]
+        step_m = float(np.linalg.norm(step[:3, 3]))
+        if cfg.wall_heading and self.method == "auto" and not first:
+            # the heading held to the walls in view (walls.py): turned about the vertical through
+            # the current position, so the path so far stays and the steps from now on turn
+            planes = vertical_plane_directions(depth_m, self.intr, T[:3, :3], cfg.min_depth_m, cfg.max_depth_m,
+                                               depth_sigma_m)
+            turned_deg = abs(float(np.degrees(se3.log_so3(step[:3, :3])[1]))) if step is not None else 0.0
+            corr_deg, why = self.walls.update(planes, step_m, turned_deg)
+            if why:
+                T[:3, :3] = yaw_about_vertical(corr_deg) @ T[:3, :3]
+                reason += f"; {why}"
         u, _, vt = np.linalg.svd(T[:3, :3])
         T[:3, :3] = u @ vt
         self.T_w_c = T
-        step_m = float(np.linalg.norm(step[:3, 3]))
         distance = self.meter.update(T[:3, 3])
         self.speed_hist.append(step_m / dt_s)
         self.prev_stamp_ns = stamp_ns
@@ -255,7 +267,8 @@ class Odometer:
         return None, "none", f"nothing to trust: flow: {fl.reason}; wall: {xs.reason}; fit: {r3.reason}", 0.0, False, r3.mask
 
     def summary(self) -> dict:
-        return {"frames": self.frames, "invalid": self.invalid, "methods_chosen": dict(self.chosen)}
+        return {"frames": self.frames, "invalid": self.invalid, "methods_chosen": dict(self.chosen),
+                "wall_heading": {"frames_held": self.walls.corrected_frames, "landmarks": len(self.walls.landmarks)}}
 
 
 __all__ = ["Odometer", "Estimate", "DistanceMeter"]

@@ -268,23 +268,49 @@ def _floor_with_pits(world: World, x0: float, x1: float, y0: float, y1: float,
                 k += 1
 
 
-def _building_wall(world: World, rng, x: float, y0: float, y1: float, height: float, facing: int, obj: str) -> None:
-    """A facade along y at x (facing +1 = its face looks east) with windows and doors."""
+def _building_wall(world: World, rng, x: float, y0: float, y1: float, height: float, facing: int, obj: str,
+                   bend_deg: float = 0.0) -> None:
+    """A facade along y at x (facing +1 = its face looks east) with windows and doors.
+
+    ``bend_deg`` > 0: the facade is a row of buildings 6-15 m long, each turned about its own
+    centre on the line by up to that angle (a street whose buildings are not all parallel, the
+    case a heading-from-walls method must survive); 0: one straight facade (the default, and
+    the same random draws as before)."""
     thick = 0.3
-    xc = x - facing * thick / 2
     mat = str(rng.choice(["wall_bricks", "wall_noise", "wall_bricks"]))
-    world.add(Box(center_m=(xc, (y0 + y1) / 2, height / 2), size_m=(thick, y1 - y0, height), material=mat,
-                  obj=obj, tag="wall"))
-    y = y0 + rng.uniform(0.5, 2.0)
-    while y < y1 - 1.5:
-        w_ = rng.uniform(0.8, 1.6)
-        if rng.random() < 0.3:  # door: dark recess from the ground
-            world.add(Box(center_m=(x + facing * 0.005, y + w_ / 2, 1.05), size_m=(0.02, w_, 2.1), material="box_dark",
-                          obj=obj, tag="wall"))
-        else:
-            world.add(Box(center_m=(x + facing * 0.005, y + w_ / 2, 1.7), size_m=(0.02, w_, 1.2), material="glass",
-                          obj=obj, tag="wall"))
-        y += w_ + rng.uniform(1.0, 3.0)
+    if bend_deg <= 0.0:
+        segments = [(y0, y1, 0.0)]
+    else:
+        seg_rng = np.random.default_rng([int(rng.integers(1 << 31)), 7])  # own draws: the rest of the scene stays
+        segments, y = [], y0
+        while y < y1:
+            length = float(seg_rng.uniform(6.0, 15.0))
+            segments.append((y, min(y1, y + length), float(seg_rng.uniform(-bend_deg, bend_deg))))
+            y += length
+    for s0, s1, yaw in segments:
+        a = math.radians(yaw)
+        along = np.array([-math.sin(a), math.cos(a)])  # the segment's +y, turned by yaw
+        out = np.array([math.cos(a), math.sin(a)])  # the segment's +x
+        mid = np.array([x, (s0 + s1) / 2])
+
+        def at(s_m: float, off_m: float) -> tuple[float, float]:
+            p = mid + along * (s_m - (s0 + s1) / 2) + out * off_m
+            return float(p[0]), float(p[1])
+
+        cx, cy = at((s0 + s1) / 2, -facing * thick / 2)
+        world.add(Box(center_m=(cx, cy, height / 2), size_m=(thick, s1 - s0, height), material=mat, obj=obj,
+                      tag="wall", yaw_deg=yaw))
+        y = s0 + rng.uniform(0.5, 2.0)
+        while y < s1 - 1.5:
+            w_ = rng.uniform(0.8, 1.6)
+            wx, wy = at(y + w_ / 2, facing * 0.005)
+            if rng.random() < 0.3:  # door: dark recess from the ground
+                world.add(Box(center_m=(wx, wy, 1.05), size_m=(0.02, w_, 2.1), material="box_dark", obj=obj,
+                              tag="wall", yaw_deg=yaw))
+            else:
+                world.add(Box(center_m=(wx, wy, 1.7), size_m=(0.02, w_, 1.2), material="glass", obj=obj, tag="wall",
+                              yaw_deg=yaw))
+            y += w_ + rng.uniform(1.0, 3.0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -409,8 +435,9 @@ def build_crowd(seed: int, p: dict[str, Any]) -> Scene:
     width = float(rng.uniform(5.0, 9.0))
     length = float(p["length_m"])
     world.add(Plane(z_m=0.0, material="pavement", obj="floor", tag="floor"))
-    _building_wall(world, rng, -width / 2, -5.0, length + 10, float(rng.uniform(6, 12)), 1, "wallL")
-    _building_wall(world, rng, width / 2, -5.0, length + 10, float(rng.uniform(6, 12)), -1, "wallR")
+    bend = float(p["facade_bend_deg"])
+    _building_wall(world, rng, -width / 2, -5.0, length + 10, float(rng.uniform(6, 12)), 1, "wallL", bend)
+    _building_wall(world, rng, width / 2, -5.0, length + 10, float(rng.uniform(6, 12)), -1, "wallR", bend)
     speed = 1.1
     people: list[Person] = []
     for k in range(int(p["n_people"])):
@@ -552,7 +579,8 @@ def build_street(seed: int, p: dict[str, Any]) -> Scene:
     curb = float(rng.uniform(0.1, 0.18))
     x_wall = -walk_w * 0.45
     x_kerb = walk_w * 0.55
-    _building_wall(world, rng, x_wall, -5.0, block + 15.0, float(rng.uniform(6, 15)), 1, "facade")
+    _building_wall(world, rng, x_wall, -5.0, block + 15.0, float(rng.uniform(6, 15)), 1, "facade",
+                   float(p["facade_bend_deg"]))
     # Sidewalk slab ending at the cross street, street below.
     world.add(Box.from_bounds(x_wall - 0.5, x_kerb, -5.0, block, -0.5, 0.0, material="pavement", obj="sidewalk", tag="floor"))
     world.add(Box.from_bounds(x_wall - 0.5, x_kerb, block + 8.0, block + 30.0, -0.5, 0.0, material="pavement",
@@ -803,10 +831,10 @@ SCENARIOS: dict[str, ScenarioSpec] = {
     "stops": ScenarioSpec("stops", build_stops.__doc__ or "", {"length_m": 40.0, "n_people": 5, "light_gain": 1.0},
                           build_stops),
     "crowd": ScenarioSpec("crowd", build_crowd.__doc__ or "", {
-        "length_m": 60.0, "n_people": 14, "light_gain": 1.0}, build_crowd),
+        "length_m": 60.0, "n_people": 14, "light_gain": 1.0, "facade_bend_deg": 0.0}, build_crowd),
     "hazards": ScenarioSpec("hazards", build_hazards.__doc__ or "", {"outdoor": False, "light_gain": 1.0}, build_hazards),
     "street": ScenarioSpec("street", build_street.__doc__ or "", {
-        "length_m": 60.0, "n_items": 10, "n_people": 3, "light_gain": 1.0}, build_street),
+        "length_m": 60.0, "n_items": 10, "n_people": 3, "light_gain": 1.0, "facade_bend_deg": 0.0}, build_street),
     "crossing": ScenarioSpec("crossing", build_crossing.__doc__ or "", {
         "lanes": 0, "speed_kmh": 40.0, "rate_per_lane_hz": 0.25, "gap_margin_s": 3.0, "cross_speed_mps": 0.9,
         "veer_deg": None, "wait_s": 0.0, "zebra": True, "traffic_until_s": 0.0, "light_gain": 1.0,
