@@ -180,9 +180,11 @@ class Odometer:
             Rc = self.gravity.update(T[:3, :3], T[:3, 3] if ok else None, accel, dt_s)
             T[:3, :3] = Rc @ T[:3, :3]
         step_m = float(np.linalg.norm(step[:3, 3]))
-        if cfg.wall_heading and self.method == "auto" and not first:
+        if cfg.wall_heading and self.method == "auto" and not first and att is not None:
             # the heading held to the walls in view (walls.py): turned about the vertical through
-            # the current position, so the path so far stays and the steps from now on turn
+            # the current position, so the path so far stays and the steps from now on turn.
+            # Only with an IMU: "vertical" needs gravity (without it the world is the first
+            # camera frame, however tilted)
             planes = vertical_plane_directions(depth_m, self.intr, T[:3, :3], cfg.min_depth_m, cfg.max_depth_m,
                                                depth_sigma_m)
             turned_deg = abs(float(np.degrees(se3.log_so3(step[:3, :3])[1]))) if step is not None else 0.0

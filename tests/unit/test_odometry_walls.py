@@ -151,3 +151,13 @@ def _run_without_walls(scene, intr):
             odo.T_w_c[:3, :3] = W.yaw_about_vertical(2.0) @ odo.T_w_c[:3, :3]
         est = odo.process(color, depth, k * FRAME_NS, _imu(k))
     return est.heading_deg
+
+
+def test_without_an_imu_there_is_no_vertical_and_no_wall_heading():
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=4), intr)
+    odo = Odometer(intr, OdometryConfig(), "auto")
+    for k in range(30):
+        color, depth = scene.render(se3.make(np.eye(3), np.array([0.0, 0.0, 0.04 * k])))
+        est = odo.process(color, depth, k * FRAME_NS, ())
+    assert odo.walls.frame == 0 and "walls" not in est.reason
