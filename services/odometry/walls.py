@@ -6,13 +6,13 @@ final drift. A built environment holds what a random walk does not: walls, facad
 parked cars' sides are vertical planes that do not turn. Their direction, measured from depth in
 the gravity-aligned world, is an absolute reference of heading for as long as they are in view.
 
-Per frame (:func:`vertical_plane_directions`): surface normals from the depth image on a coarse
-grid (the mean depth of a block, tangents to the neighbouring blocks; a block counts only where
-the inverse depth is affine around it, i.e. on a plane), turned into the world with the current
-attitude; the near-horizontal ones (vertical surfaces) vote, weighted by their expected angular
+Per frame (:func:`vertical_plane_directions`): planes fitted to the inverse depth (affine on a
+plane) in 40-pixel windows of a coarse grid of blocks, kept where the fit is within the noise,
+turned into the world with the current attitude; the near-vertical ones vote, weighted by their
 precision, for their azimuth modulo 180 deg (the two sides of a street face opposite ways but
 are one direction). Peaks of that histogram with enough support are the directions of the
-planes in view.
+planes in view, each the direction of the mean of its votes' n / d (unbiased: linear in the
+measured inverse depth).
 
 :class:`WallHeading` is a Kalman filter of the heading error and the directions seen so far
 (landmarks; a new direction becomes one once seen :data:`CANDIDATE_FRAMES` frames in a row). No
@@ -42,16 +42,21 @@ from wayguide.geometry import Intrinsics
 
 log = logging.getLogger(__name__)
 
-#: Normals are taken on a grid of blocks this many pixels apart (80 x 60 at 640 x 480): the mean
-#: depth of a block (BLOCK_PX wide) is the point, its neighbours on the grid give the tangents.
+#: The depth image is reduced to blocks GRID_PX apart (80 x 60 at 640 x 480): the mean depth of
+#: the BLOCK_PX x BLOCK_PX pixels around each (at least BLOCK_MIN_VALID of them in range).
 GRID_PX = 8
 BLOCK_PX = 5
-#: A block is on a plane when the second difference of inverse depth (affine on a plane) through
-#: it is within this many sigmas of its noise, in both directions.
-PLANAR_SIGMAS = 3.0
-#: The block mean's depth noise relative to one pixel's (the D455's noise is correlated over ~3 px,
-#: so a 5 x 5 mean averages ~3 independent values, not 25).
-BLOCK_NOISE_FACTOR = 0.6
+BLOCK_MIN_VALID = 0.6
+#: The D455's depth noise is correlated over ~3 px: a mean of n pixels has ~n / 8 independent values.
+PIXELS_PER_INDEPENDENT = 8.0
+#: A plane is fitted to the inverse depth of the blocks in a window of 2 FIT_RADIUS + 1 blocks
+#: (40 px: a long baseline, so a precise direction even for a far wall seen at a grazing angle),
+#: at least FIT_MIN_SHARE of them valid; the window is on a plane when the fit's residual per
+#: degree of freedom is under FIT_MAX_CHI2 (in units of the modelled noise, which grows at grazing
+#: angles beyond the model: hence a loose bound; an edge or a corner is far beyond it).
+FIT_RADIUS = 2
+FIT_MIN_SHARE = 0.8
+FIT_MAX_CHI2 = 9.0
 #: A normal within this angle of horizontal is on a vertical surface (walls; kerb risers).
 VERTICAL_MAX_TILT_DEG = 10.0
 #: Histogram of azimuths (mod 180 deg): bin width and smoothing (it only finds a peak's bin).
@@ -83,9 +88,10 @@ CANDIDATE_SPREAD_DEG = 0.5
 #: margin; and per degree turned (the focal length's error makes rotations ~0.5 % wrong).
 DRIFT_DEG_PER_SQRT_M = 0.2
 DRIFT_PER_DEG_TURNED = 0.01
-#: One frame's measured direction is no better than this (1-sigma): with the true attitude, a
-#: corridor wall's direction scatters 0.15-0.2 deg from frame to frame (simulated D455 depth).
-MEASUREMENT_SIGMA_MIN_DEG = 0.2
+#: One frame's measured direction is no better than this (1-sigma): with the true attitude, the
+#: walls' direction scatters 0.03 deg from frame to frame in a corridor 2 m wide and 0.17 deg in a
+#: street 7 m wide (simulated D455 depth, tuning seeds 104 and 101).
+MEASUREMENT_SIGMA_MIN_DEG = 0.1
 #: ... and successive frames' errors are not independent (the same wall, a slowly changing
 #: view): each frame counts as 1 / CORRELATED_FRAMES of an independent measurement.
 CORRELATED_FRAMES = 10
@@ -111,9 +117,11 @@ def wrap180(a_deg: float | np.ndarray) -> float | np.ndarray:
         (float(a_deg) + 90.0) % 180.0 - 90.0
 
 
-def block_points(depth_m: np.ndarray, intr: Intrinsics, min_m: float, max_m: float,
-                 depth_sigma) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Grid of block-mean 3-D points (gh x gw x 3, camera frame), their validity, their depth sigma."""
+def block_grid(depth_m: np.ndarray, intr: Intrinsics, min_m: float, max_m: float,
+               depth_sigma) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The depth image on a grid of blocks GRID_PX apart: (inverse depth of each block's mean
+    depth, its sigma, the block centres' pixel offsets from the principal point u and v);
+    a block with less than BLOCK_MIN_VALID of its pixels in range has sigma inf."""
     d = depth_m.astype(np.float32)
     valid = ((d >= min_m) & (d <= max_m)).astype(np.float32)
     k = (BLOCK_PX, BLOCK_PX)
@@ -122,46 +130,58 @@ def block_points(depth_m: np.ndarray, intr: Intrinsics, min_m: float, max_m: flo
     h, w = d.shape
     off = GRID_PX // 2
     vs, us = np.arange(off, h, GRID_PX), np.arange(off, w, GRID_PX)
-    sg, cg = s[np.ix_(vs, us)], c[np.ix_(vs, us)]
-    ok = cg >= BLOCK_PX * BLOCK_PX - 0.5  # every pixel of the block has depth (no holes, no edge)
-    z = np.where(ok, sg / np.maximum(cg, 1.0), 0.0).astype(np.float64)
-    uu, vv = np.meshgrid(us.astype(np.float64), vs.astype(np.float64))
-    X = np.stack([(uu - intr.cx_px) * z / intr.fx_px, (vv - intr.cy_px) * z / intr.fy_px, z], axis=-1)
-    sig = np.where(ok, depth_sigma(np.where(ok, z, 1.0)) * BLOCK_NOISE_FACTOR, np.inf)
-    return X, ok, sig
+    sg, cg = s[np.ix_(vs, us)].astype(np.float64), c[np.ix_(vs, us)].astype(np.float64)
+    ok = cg >= BLOCK_MIN_VALID * BLOCK_PX * BLOCK_PX
+    z = np.where(ok, sg / np.maximum(cg, 1.0), 1.0)
+    # the mean of n pixels of correlated noise: ~n / 8 independent values (the D455's noise is
+    # correlated over ~3 px), at least one
+    sig_z = depth_sigma(z) / np.sqrt(np.maximum(cg / PIXELS_PER_INDEPENDENT, 1.0))
+    inv = np.where(ok, 1.0 / z, 0.0)
+    inv_sig = np.where(ok, sig_z / z**2, np.inf)
+    uu, vv = np.meshgrid(us - intr.cx_px, vs - intr.cy_px)
+    return inv, inv_sig, uu, vv
 
 
 def vertical_plane_directions(depth_m: np.ndarray, intr: Intrinsics, R_w_c: np.ndarray, min_m: float,
                               max_m: float, depth_sigma) -> list[PlaneDirection]:
-    """Directions (world azimuth of the normal, mod 180 deg) of the vertical planes in view."""
-    X, ok, sig = block_points(depth_m, intr, min_m, max_m, depth_sigma)
-    z = X[..., 2]
-    inv = np.where(ok, 1.0 / np.maximum(z, 1e-6), 0.0)
-    inv_sig = np.where(ok, sig / np.maximum(z, 1e-6) ** 2, np.inf)
-    c = (slice(1, -1), slice(1, -1))
-    okc = ok[1:-1, 1:-1] & ok[1:-1, 2:] & ok[1:-1, :-2] & ok[2:, 1:-1] & ok[:-2, 1:-1]
-    # inverse depth is affine on a plane: its second differences are noise only
-    lim = PLANAR_SIGMAS * math.sqrt(6.0) * inv_sig[c]
-    with np.errstate(invalid="ignore"):
-        flat_u = np.abs(inv[1:-1, 2:] + inv[1:-1, :-2] - 2 * inv[c]) < lim
-        flat_v = np.abs(inv[2:, 1:-1] + inv[:-2, 1:-1] - 2 * inv[c]) < lim
-    use = okc & flat_u & flat_v
+    """Directions (world azimuth of the normal, mod 180 deg) of the vertical planes in view.
+
+    A plane n.X = -d (n toward the camera) has inverse depth w = -(n . ray) / d, affine in the
+    pixel. Around every block, a window of (2 FIT_RADIUS + 1)^2 blocks is fitted with
+    w = a u + b v + c (weighted least squares, u and v from the principal point); where the fit
+    is within the noise (a plane) m = (a fx, b fy, c) = -n / d. m is linear in the measured
+    inverse depth, so the mean of many windows' m is unbiased, where their normalised normals
+    are not (depth noise along the rays of a surface seen at a grazing angle tilts each
+    window's normal toward the rays)."""
+    inv, inv_sig, uu, vv = block_grid(depth_m, intr, min_m, max_m, depth_sigma)
+    q = np.where(np.isfinite(inv_sig), 1.0 / inv_sig**2, 0.0)
+    k = (2 * FIT_RADIUS + 1, 2 * FIT_RADIUS + 1)
+
+    def box(x):
+        return cv2.boxFilter(x, cv2.CV_64F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    n_ok = box((q > 0).astype(np.float64))
+    S = [box(q), box(q * uu), box(q * vv), box(q * uu * uu), box(q * uu * vv), box(q * vv * vv)]
+    Sw, Suw, Svw, Sww = box(q * inv), box(q * uu * inv), box(q * vv * inv), box(q * inv * inv)
+    s0, su, sv, suu, suv, svv = S
+    A = np.stack([np.stack([suu, suv, su], -1), np.stack([suv, svv, sv], -1), np.stack([su, sv, s0], -1)], -2)
+    rhs = np.stack([Suw, Svw, Sw], -1)
+    full = n_ok >= FIT_MIN_SHARE * k[0] * k[1]
+    with np.errstate(invalid="ignore", over="ignore"):
+        det = np.linalg.det(np.where(full[..., None, None], A, np.eye(3)))
+    use = full & (np.abs(det) > 0)
     if use.sum() < PEAK_MIN_BLOCKS:
         return []
-    # A plane n.X = -d (n toward the camera) has inverse depth w = -(n . ray) / d, affine in the
-    # pixel: its slopes a, b and its value c at the principal point give m = (a fx, b fy, c) =
-    # -n / d. m is linear in the measured inverse depth, so the mean of many blocks' m is
-    # unbiased, where their normalised normals are not (depth noise along the rays of a surface
-    # seen at a grazing angle tilts each block's normal toward the rays).
-    g = float(GRID_PX)
-    ga = (inv[1:-1, 2:] - inv[1:-1, :-2]) / (2 * g)
-    gb = (inv[2:, 1:-1] - inv[:-2, 1:-1]) / (2 * g)
-    h, w = depth_m.shape
-    off = GRID_PX // 2
-    uu, vv = np.meshgrid(np.arange(off, w, GRID_PX)[1:-1] - intr.cx_px, np.arange(off, h, GRID_PX)[1:-1] - intr.cy_px)
-    gc = inv[c] - ga * uu - gb * vv
-    v = -np.stack([ga * intr.fx_px, gb * intr.fy_px, gc], axis=-1)[use]  # n / d, camera frame
-    weight = 1.0 / inv_sig[c][use] ** 2  # the noise of v's components goes with the inverse depth's
+    A, rhs = A[use], rhs[use]
+    theta = np.linalg.solve(A, rhs[..., None])[..., 0]  # (a, b, c)
+    # weighted residual sum of squares: sum q w^2 - theta . rhs; per degree of freedom
+    chi2 = (Sww[use] - np.einsum("ni,ni->n", theta, rhs)) / np.maximum(n_ok[use] - 3.0, 1.0)
+    plane = chi2 < FIT_MAX_CHI2
+    cov = np.linalg.inv(A[plane])
+    theta = theta[plane]
+    v = -np.column_stack([theta[:, 0] * intr.fx_px, theta[:, 1] * intr.fy_px, theta[:, 2]])  # n / d, camera
+    var = cov[:, 0, 0] * intr.fx_px**2 + cov[:, 1, 1] * intr.fy_px**2 + cov[:, 2, 2]
+    weight = 1.0 / var
     vw = v @ R_w_c.T
     norm = np.linalg.norm(vw, axis=1)
     good = norm > 1e-12

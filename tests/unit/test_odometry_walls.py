@@ -84,7 +84,7 @@ def _run_filter(frames, wall_az, drift_deg_per_frame, noise_deg=0.2, seed=0, ext
     errs = []
     for k in range(frames):
         err += drift_deg_per_frame
-        planes = [W.PlaneDirection((a + err + rng.normal(0, noise_deg)) % 180.0, 0.1, 500, 0.5) for a in wall_az]
+        planes = [W.PlaneDirection((a + err + rng.normal(0, noise_deg)) % 180.0, noise_deg, 500, 0.5) for a in wall_az]
         if extra is not None:
             planes += extra(k, err)
         corr, _ = f.update(planes, 0.045, 0.0)
@@ -122,9 +122,13 @@ def test_a_direction_seen_only_a_few_frames_is_no_landmark():
     assert abs(errs[-1] - 600 * 0.005) < 1e-9  # nothing corrected
 
 
+KNOCK_DEG = 0.8
+
+
 def test_odometer_turns_a_drifted_heading_back_to_the_corridor_walls():
-    """The integration: in a synthetic corridor the heading is knocked 2 degrees off after the
-    walls became landmarks (what the chain's drift does over a long walk); auto turns it back."""
+    """The integration: in a synthetic corridor the heading is knocked 0.8 degrees off after the
+    walls became landmarks (what the chain's drift does over a long walk, here at once, so
+    within the association gate of a landmark seen a moment ago); auto turns it back."""
     intr = default_intrinsics(320, 240)
     scene = Scene(room(seed=3, front_m=30.0), intr)
     odo = Odometer(intr, OdometryConfig(), "auto")
@@ -134,12 +138,12 @@ def test_odometer_turns_a_drifted_heading_back_to_the_corridor_walls():
         color, depth = scene.render(T)
         if k == 60:
             assert len(odo.walls.landmarks) >= 1
-            odo.T_w_c[:3, :3] = W.yaw_about_vertical(2.0) @ odo.T_w_c[:3, :3]
+            odo.T_w_c[:3, :3] = W.yaw_about_vertical(KNOCK_DEG) @ odo.T_w_c[:3, :3]
         est = odo.process(color, depth, k * FRAME_NS, _imu(k))
-    assert abs(est.heading_deg) < 0.3, est.heading_deg
+    assert abs(est.heading_deg) < 0.2, est.heading_deg
     assert "heading held by walls" in est.reason
     off = _run_without_walls(scene, intr)
-    assert off > 1.5  # without it the 2 degrees stay
+    assert off > 0.6  # without it the knock stays
 
 
 def _run_without_walls(scene, intr):
@@ -148,7 +152,7 @@ def _run_without_walls(scene, intr):
     for k in range(100):
         color, depth = scene.render(se3.make(np.eye(3), np.array([0.0, 0.0, 0.04 * k])))
         if k == 60:
-            odo.T_w_c[:3, :3] = W.yaw_about_vertical(2.0) @ odo.T_w_c[:3, :3]
+            odo.T_w_c[:3, :3] = W.yaw_about_vertical(KNOCK_DEG) @ odo.T_w_c[:3, :3]
         est = odo.process(color, depth, k * FRAME_NS, _imu(k))
     return est.heading_deg
 
