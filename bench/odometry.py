@@ -135,10 +135,17 @@ def parse_overrides(items: list[str]) -> dict:
 
 
 def parse_sim_params(items: list[str]) -> dict:
-    """``--sim``: simulator parameters (SimParams fields)."""
+    """``--sim``: simulator parameters (SimParams fields) and scenario parameters (e.g.
+    ``facade_bend_deg``; a walk whose scenario has no such parameter is an error there)."""
+    import dataclasses
+
+    from services.capture.sim.scenarios import SCENARIOS
     from services.capture.sim.simulator import SimParams
 
-    return parse_assignments(items, SimParams(), "--sim", "a simulator parameter")
+    scene = {k: v for spec in SCENARIOS.values() for k, v in spec.defaults.items() if isinstance(v, (bool, int, float, str))}
+    fields = {f.name: getattr(SimParams(), f.name) for f in dataclasses.fields(SimParams)}
+    Both = dataclasses.make_dataclass("SimOrScene", [(k, type(v), v) for k, v in {**scene, **fields}.items()])
+    return parse_assignments(items, Both(), "--sim", "a simulator or scenario parameter")
 
 
 def slambook(overrides: dict | None = None) -> dict:
@@ -265,4 +272,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from wayguide.node import entry_point
+
+    sys.exit(entry_point(main)())

@@ -70,8 +70,10 @@ class OdometryConfig:
     # gyro check of flow rotations with an online bias (gyrofusion.py): off, measured no better
     # (corridor seed 1: 0.93 % drift against 0.74 % without; street seed 102: no change)
     gyro_fusion: bool = False
-    #: Hold the heading to the directions of the walls in view (walls.py), auto only.
-    wall_heading: bool = True
+    #: Hold the heading to the walls in view (walls.py), auto only. Off: with parallel walls
+    #: (the simulator's) it takes 40 of 40 walks under 1 % drift, but facades of buildings set at
+    #: a few degrees to one another drag the heading (up to 6 % drift; services/odometry/README.md).
+    wall_heading: bool = False
     distance_anchor_m: float = 0.25  # walked distance grows in chords of this length (no noise while still)
     mask_every_n: int = 3  # node: publish the dynamic mask every n frames
 

@@ -23,10 +23,13 @@ is applied to the pose every frame. The association gate is the innovation's sig
 with the path walked since the landmark was seen; a direction beyond the gate but not clearly
 apart from the landmark is ambiguous and used for nothing.
 
-Where it fails: a plane near a landmark's direction that is not parallel to it (a facade with a
-kink smaller than the gate) pulls the heading by that angle. Large planar bodies that move and
-turn (a bus turning) could too while they fill the view; they rarely do for the candidate time.
-Outside built structure (open space, vegetation) there are no peaks and the chain runs alone.
+Where it fails: a plane near a landmark's direction that is not parallel to it (the next
+building of a street, turned by a fraction of a degree) is taken for it and pulls the heading,
+and the landmark, by that angle: building by building the heading follows the street's bends.
+On simulated streets whose buildings are turned by up to 3 deg this is worse than the chain alone
+(services/odometry/README.md, "Why it is off"), so ``[odometry].wall_heading`` is off by default.
+Large planar bodies that move and turn (a bus turning) could mislead too while they fill the
+view. Outside built structure (open space, vegetation) there are no peaks and the chain runs alone.
 """
 
 from __future__ import annotations
@@ -97,10 +100,13 @@ MEASUREMENT_SIGMA_MIN_DEG = 0.1
 CORRELATED_FRAMES = 10
 #: A direction is the landmark's when its innovation is within MATCH_SIGMAS sigma (and at least
 #: MATCH_MIN_DEG); within twice that it is ambiguous (used for nothing); beyond, a new direction.
-MATCH_MIN_DEG = 1.0
+MATCH_MIN_DEG = 0.3
 MATCH_SIGMAS = 3.0
 #: At most this many landmarks are kept (the one seen longest ago goes first).
 MAX_LANDMARKS = 16
+#: A landmark unseen for this far walked is dropped (the heading's drift since, ~0.3 deg, is as
+#: large as the angle between neighbouring buildings; they would be taken for one another).
+LANDMARK_EXPIRY_M = 2.0
 
 
 @dataclass
@@ -256,6 +262,8 @@ class WallHeading:
         self.az = np.zeros(0)  # landmark azimuths (deg, mod 180)
         self.P = np.zeros((1, 1))  # covariance of [e, landmarks...] (deg^2)
         self.last_seen_frame = np.zeros(0, int)
+        self.last_seen_path_m = np.zeros(0)
+        self.path_m = 0.0
         self.candidates: list[list[float]] = []
         self.frame = 0
         self.corrected_frames = 0
@@ -268,13 +276,18 @@ class WallHeading:
     def heading_sigma_deg(self) -> float:
         return float(math.sqrt(max(self.P[0, 0], 0.0)))
 
+    def _sigma2(self, pl: PlaneDirection) -> float:
+        return max(pl.sigma_deg, MEASUREMENT_SIGMA_MIN_DEG) ** 2
+
     def _r(self, pl: PlaneDirection) -> float:
-        return max(pl.sigma_deg, MEASUREMENT_SIGMA_MIN_DEG) ** 2 * CORRELATED_FRAMES
+        return self._sigma2(pl) * CORRELATED_FRAMES
 
     def update(self, planes: list[PlaneDirection], step_m: float, turned_deg: float) -> tuple[float, str]:
         """(the heading correction to apply now, deg: turn the world azimuths by it; why)."""
         self.frame += 1
+        self.path_m += max(step_m, 0.0)
         self.P[0, 0] += DRIFT_DEG_PER_SQRT_M**2 * max(step_m, 0.0) + (DRIFT_PER_DEG_TURNED * turned_deg) ** 2
+        self._expire()
         e = 0.0
         used: list[str] = []
         seen: set[int] = set()
@@ -285,8 +298,13 @@ class WallHeading:
                 y = float(y_all[j])
                 r = self._r(pl)
                 k = j + 1
-                S = self.P[0, 0] + self.P[k, k] + 2 * self.P[0, k] + r
-                gate = max(MATCH_MIN_DEG, MATCH_SIGMAS * math.sqrt(S))
+                S_state = self.P[0, 0] + self.P[k, k] + 2 * self.P[0, k]
+                S = S_state + r
+                # the gate with this frame's own noise, not the correlation-inflated r: a wall
+                # seen a moment ago is where the chain says within its (small) drift since, so
+                # another plane a few tenths of a degree off (the next building) is not taken
+                # for it
+                gate = max(MATCH_MIN_DEG, MATCH_SIGMAS * math.sqrt(S_state + self._sigma2(pl)))
                 if abs(y) <= gate:
                     H = np.zeros(len(self.P))
                     H[0] = H[k] = 1.0
@@ -296,6 +314,7 @@ class WallHeading:
                     self.P = self.P - np.outer(K, H @ self.P)
                     self.P = 0.5 * (self.P + self.P.T)
                     self.last_seen_frame[j] = self.frame
+                    self.last_seen_path_m[j] = self.path_m
                     used.append(f"{self.az[j]:.0f}")
                     continue
                 if abs(y) <= 2 * gate:
@@ -336,13 +355,26 @@ class WallHeading:
         self.P = P
         self.az = np.append(self.az, az)
         self.last_seen_frame = np.append(self.last_seen_frame, self.frame)
+        self.last_seen_path_m = np.append(self.last_seen_path_m, self.path_m)
         log.debug("wall heading: new landmark at %.2f deg", az)
         if len(self.az) > MAX_LANDMARKS:
-            j = int(np.argmin(self.last_seen_frame))
-            keep = np.r_[0, np.flatnonzero(np.arange(len(self.az)) != j) + 1]
-            self.P = self.P[np.ix_(keep, keep)]
-            self.az = np.delete(self.az, j)
-            self.last_seen_frame = np.delete(self.last_seen_frame, j)
+            self._drop(np.arange(len(self.az)) != int(np.argmin(self.last_seen_frame)))
+
+    def _expire(self) -> None:
+        """Landmarks not seen for LANDMARK_EXPIRY_M walked are dropped: after that the chain's
+        drift since is as large as the angle between two buildings of a street, and the next
+        plane in that direction could be either."""
+        if len(self.az):
+            keep = self.path_m - self.last_seen_path_m <= LANDMARK_EXPIRY_M
+            if not keep.all():
+                self._drop(keep)
+
+    def _drop(self, keep: np.ndarray) -> None:
+        idx = np.r_[0, np.flatnonzero(keep) + 1]
+        self.P = self.P[np.ix_(idx, idx)]
+        self.az = self.az[keep]
+        self.last_seen_frame = self.last_seen_frame[keep]
+        self.last_seen_path_m = self.last_seen_path_m[keep]
 
 
 def yaw_about_vertical(angle_deg: float) -> np.ndarray:

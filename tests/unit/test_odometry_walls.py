@@ -122,45 +122,45 @@ def test_a_direction_seen_only_a_few_frames_is_no_landmark():
     assert abs(errs[-1] - 600 * 0.005) < 1e-9  # nothing corrected
 
 
-KNOCK_DEG = 0.8
+DRIFT_DEG_PER_FRAME = 0.02
 
 
-def test_odometer_turns_a_drifted_heading_back_to_the_corridor_walls():
-    """The integration: in a synthetic corridor the heading is knocked 0.8 degrees off after the
-    walls became landmarks (what the chain's drift does over a long walk, here at once, so
-    within the association gate of a landmark seen a moment ago); auto turns it back."""
+def test_odometer_holds_a_drifting_heading_to_the_corridor_walls():
+    """The integration: in a synthetic corridor, after the walls became landmarks, the pose's
+    heading is pushed 0.02 deg per frame (a chain far worse than the real one: 1.8 deg over 90
+    frames); auto keeps taking it back out."""
     intr = default_intrinsics(320, 240)
     scene = Scene(room(seed=3, front_m=30.0), intr)
-    odo = Odometer(intr, OdometryConfig(), "auto")
+    with_walls = _walk_with_drift(scene, intr, OdometryConfig(wall_heading=True))
+    assert abs(with_walls.heading_deg) < 0.4, with_walls.heading_deg
+    assert "heading held by walls" in with_walls.reason
+    without = _walk_with_drift(scene, intr, OdometryConfig(wall_heading=False))
+    assert without.heading_deg > 1.4  # without it the drift stays
+
+
+def _walk_with_drift(scene, intr, cfg):
+    odo = Odometer(intr, cfg, "auto")
     est = None
     for k in range(150):
-        T = se3.make(np.eye(3), np.array([0.0, 0.0, 0.04 * k]))  # 1.2 m/s along the corridor
-        color, depth = scene.render(T)
-        if k == 60:
+        color, depth = scene.render(se3.make(np.eye(3), np.array([0.0, 0.0, 0.04 * k])))  # 1.2 m/s
+        if k == 60 and cfg.wall_heading:
             assert len(odo.walls.landmarks) >= 1
-            odo.T_w_c[:3, :3] = W.yaw_about_vertical(KNOCK_DEG) @ odo.T_w_c[:3, :3]
+        if k >= 60:
+            odo.T_w_c[:3, :3] = W.yaw_about_vertical(DRIFT_DEG_PER_FRAME) @ odo.T_w_c[:3, :3]
         est = odo.process(color, depth, k * FRAME_NS, _imu(k))
-    assert abs(est.heading_deg) < 0.2, est.heading_deg
-    assert "heading held by walls" in est.reason
-    off = _run_without_walls(scene, intr)
-    assert off > 0.6  # without it the knock stays
+    return est
 
 
-def _run_without_walls(scene, intr):
-    odo = Odometer(intr, OdometryConfig(wall_heading=False), "auto")
-    est = None
-    for k in range(100):
-        color, depth = scene.render(se3.make(np.eye(3), np.array([0.0, 0.0, 0.04 * k])))
-        if k == 60:
-            odo.T_w_c[:3, :3] = W.yaw_about_vertical(KNOCK_DEG) @ odo.T_w_c[:3, :3]
-        est = odo.process(color, depth, k * FRAME_NS, _imu(k))
-    return est.heading_deg
+def test_off_by_default():
+    """Facades set at a few degrees to one another drag the heading (bench: odometry_walls_bent),
+    so the walls are an option until that is solved."""
+    assert OdometryConfig().wall_heading is False
 
 
 def test_without_an_imu_there_is_no_vertical_and_no_wall_heading():
     intr = default_intrinsics(320, 240)
     scene = Scene(room(seed=4), intr)
-    odo = Odometer(intr, OdometryConfig(), "auto")
+    odo = Odometer(intr, OdometryConfig(wall_heading=True), "auto")
     for k in range(30):
         color, depth = scene.render(se3.make(np.eye(3), np.array([0.0, 0.0, 0.04 * k])))
         est = odo.process(color, depth, k * FRAME_NS, ())
