@@ -267,14 +267,10 @@ class WallHeading:
         self.candidates: list[list[float]] = []
         self.frame = 0
         self.corrected_frames = 0
-        self.total_correction_deg = 0.0
 
     @property
     def landmarks(self) -> list[float]:
         return [float(a) for a in self.az]
-
-    def heading_sigma_deg(self) -> float:
-        return float(math.sqrt(max(self.P[0, 0], 0.0)))
 
     def _sigma2(self, pl: PlaneDirection) -> float:
         return max(pl.sigma_deg, MEASUREMENT_SIGMA_MIN_DEG) ** 2
@@ -326,7 +322,6 @@ class WallHeading:
         # the correction is applied to the pose now: the heading error estimate is 0 again (its
         # uncertainty and its correlation with the landmarks stay)
         self.corrected_frames += 1
-        self.total_correction_deg -= e
         return -e, f"heading held by walls at {'/'.join(used)} deg ({e:+.2f} deg corrected)"
 
     def _candidate(self, pl: PlaneDirection, e: float, seen: set[int]) -> None:
