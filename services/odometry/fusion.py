@@ -187,7 +187,7 @@ class Odometer:
             # camera frame, however tilted)
             planes = vertical_plane_directions(depth_m, self.intr, T[:3, :3], cfg.min_depth_m, cfg.max_depth_m,
                                                depth_sigma_m)
-            turned_deg = abs(float(np.degrees(se3.log_so3(step[:3, :3])[1]))) if step is not None else 0.0
+            turned_deg = abs(float(np.degrees(se3.log_so3(step[:3, :3])[1])))
             corr_deg, why = self.walls.update(planes, step_m, turned_deg)
             if why:
                 T[:3, :3] = yaw_about_vertical(corr_deg) @ T[:3, :3]

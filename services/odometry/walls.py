@@ -19,9 +19,10 @@ measured inverse depth).
 angle between walls is assumed (not Manhattan): a plane not near a landmark is a landmark of its
 own. A measured direction near a landmark measures the heading error; the heading error grows as
 the visual chain's random walk between measurements. The filter's estimate of the heading error
-is applied to the pose every frame. The association gate is the innovation's sigma, which grows
-with the path walked since the landmark was seen; a direction beyond the gate but not clearly
-apart from the landmark is ambiguous and used for nothing.
+is applied to the pose every frame. The association gate is the innovation's sigma with one
+frame's own noise, which grows with the path walked since the landmark was seen; a direction
+beyond the gate but not clearly apart from the landmark is ambiguous and used for nothing; a
+landmark unseen for LANDMARK_EXPIRY_M walked is dropped.
 
 Where it fails: a plane near a landmark's direction that is not parallel to it (the next
 building of a street, turned by a fraction of a degree) is taken for it and pulls the heading,
@@ -41,6 +42,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from services.odometry.pose import exp_so3
 from wayguide.geometry import Intrinsics
 
 log = logging.getLogger(__name__)
@@ -119,8 +121,8 @@ class PlaneDirection:
 
 def wrap180(a_deg: float | np.ndarray) -> float | np.ndarray:
     """An angle difference modulo 180 deg, in [-90, 90)."""
-    return (np.asarray(a_deg) + 90.0) % 180.0 - 90.0 if isinstance(a_deg, np.ndarray) else \
-        (float(a_deg) + 90.0) % 180.0 - 90.0
+    out = (np.asarray(a_deg, float) + 90.0) % 180.0 - 90.0
+    return out if isinstance(a_deg, np.ndarray) else float(out)
 
 
 def block_grid(depth_m: np.ndarray, intr: Intrinsics, min_m: float, max_m: float,
@@ -178,13 +180,13 @@ def vertical_plane_directions(depth_m: np.ndarray, intr: Intrinsics, R_w_c: np.n
     use = full & (np.abs(det) > 0)
     if use.sum() < PEAK_MIN_BLOCKS:
         return []
-    A, rhs = A[use], rhs[use]
-    theta = np.linalg.solve(A, rhs[..., None])[..., 0]  # (a, b, c)
+    rhs = rhs[use]
+    cov = np.linalg.inv(A[use])  # the normal matrix's inverse: the solution's covariance
+    theta = np.einsum("nij,nj->ni", cov, rhs)  # (a, b, c)
     # weighted residual sum of squares: sum q w^2 - theta . rhs; per degree of freedom
     chi2 = (Sww[use] - np.einsum("ni,ni->n", theta, rhs)) / np.maximum(n_ok[use] - 3.0, 1.0)
     plane = chi2 < FIT_MAX_CHI2
-    cov = np.linalg.inv(A[plane])
-    theta = theta[plane]
+    cov, theta = cov[plane], theta[plane]
     v = -np.column_stack([theta[:, 0] * intr.fx_px, theta[:, 1] * intr.fy_px, theta[:, 2]])  # n / d, camera
     var = cov[:, 0, 0] * intr.fx_px**2 + cov[:, 1, 1] * intr.fy_px**2 + cov[:, 2, 2]
     weight = 1.0 / var
@@ -375,9 +377,7 @@ class WallHeading:
 def yaw_about_vertical(angle_deg: float) -> np.ndarray:
     """World rotation about the vertical (y, down) that adds ``angle_deg`` to every azimuth
     atan2(x, z)."""
-    a = math.radians(angle_deg)
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return exp_so3((0.0, math.radians(angle_deg), 0.0))
 
 
 __all__ = ["PlaneDirection", "WallHeading", "vertical_plane_directions", "wrap180", "yaw_about_vertical"]
