@@ -47,6 +47,12 @@ class OdometryConfig:
     #: After an ORB fallback, re-track the previous frame's corners from the ORB pose and solve
     #: again from all of them (flow._guided_step).
     guided_retrack: bool = True
+    #: A track that lives on past its keyframe keeps its 3-D point (moved by the pose, fused
+    #: with the new keyframe's depth) instead of taking a new one from the new depth (flow.py,
+    #: _new_keyframe): the keyframe's pose error then does not pass to every later pose.
+    carry_points: bool = False
+    #: Each track's chained flow is refined against the keyframe's image (flow.py, _track).
+    keyframe_tracking: bool = False
 
     # --- method 1: X-shape ----------------------------------------------------------------
     xshape_points: int = 41  # samples per diagonal of the X

@@ -69,6 +69,19 @@ GUIDED_MIN_DISTANCE_PX = 8
 GUIDED_BORDER_PX = 8
 #: Confidence reaches 1 at this many inliers.
 FULL_CONFIDENCE_INLIERS = 80
+#: keyframe_tracking: the chained flow is refined against the keyframe's image from the chained
+#: position, so few pyramid levels; a refinement farther than the gate from it found another corner.
+KEYFRAME_LK_LEVELS = 1
+KEYFRAME_REFINE_GATE_PX = 2.0
+#: A point carried across keyframes (carry_points) is fused with each new keyframe's depth, but
+#: its depth noise is not taken to fall below this share of one measurement's: a depth camera's
+#: error is partly the same from frame to frame (its calibration, the surface's texture), which
+#: averaging does not remove.
+CARRIED_SIGMA_FLOOR = 0.5
+#: ... and only while it fits: its depth now within this many sigmas of where the pose puts it,
+#: and its track within this many pixels of its projection (the pose was solved to ~0.3 px).
+CARRIED_GATE_SIGMA = 3.0
+CARRIED_MAX_OFF_PX = 1.0
 
 
 def to_gray(color_bgr: np.ndarray) -> np.ndarray:
@@ -270,10 +283,12 @@ class FlowOdometry:
         self.prev_depth: np.ndarray | None = None
         self.prev_stamp_ns: int | None = None
         self.kf_P = np.zeros((0, 3))  # 3-D of each track in the keyframe
+        self.kf_sigma = np.zeros(0)  # the noise of each kf_P's depth (m)
         self.kf_uv = np.zeros((0, 2), np.float32)  # where each track was first seen
         self.tracks = np.zeros((0, 2), np.float32)  # where each track is in the previous frame
         self.kf_count = 0
         self.kf_depth: np.ndarray | None = None
+        self.kf_gray: np.ndarray | None = None
         self._src_of: tuple[np.ndarray, np.ndarray] | None = None  # (reference depth, its dense points)
         self.kf_stamp_ns = 0
         self.T_kf_prev = np.eye(4)
@@ -294,17 +309,55 @@ class FlowOdometry:
                                       blockSize=5)
         return np.zeros((0, 2), np.float32) if pts is None else pts.reshape(-1, 2).astype(np.float32)
 
-    def _new_keyframe(self, gray: np.ndarray, depth: np.ndarray, stamp_ns: int, keep: np.ndarray) -> None:
-        """Anchor the kept tracks (their depth now) plus fresh corners in this frame."""
-        fresh = self._detect(gray, depth, keep)
-        pts = np.vstack([keep.reshape(-1, 2), fresh]).astype(np.float32)
-        z = sample_depth(depth, pts, self.cfg.min_depth_m, self.cfg.max_depth_m)
+    def _new_keyframe(self, gray: np.ndarray, depth: np.ndarray, stamp_ns: int, keep: np.ndarray,
+                      carry: bool = False) -> None:
+        """Anchor the kept tracks (their depth now) plus fresh corners in this frame.
+
+        ``carry`` (after a flow step, with ``carry_points``): the current inlier tracks keep
+        their 3-D points, moved into this frame by the pose just solved and fused with the depth
+        measured here, and ``keep`` is ignored. A point then keeps its position for as long as it
+        is tracked, so this keyframe's pose error does not pass to the poses solved from it:
+        only the fresh corners inherit it."""
+        cfg = self.cfg
+        if carry and len(self.tracks):
+            T_cur_kf = se3.inv(self.T_kf_prev)
+            P_c = self.kf_P @ T_cur_kf[:3, :3].T + T_cur_kf[:3, 3]
+            front = P_c[:, 2] > cfg.min_depth_m
+            c_uv, P_c, sig_c = self.tracks[front], P_c[front], self.kf_sigma[front]
+            z_m = sample_depth(depth, c_uv, cfg.min_depth_m, cfg.max_depth_m)
+            has = z_m > 0
+            sig_m = depth_sigma_m(np.where(has, z_m, 1.0))
+            # a point that no longer fits (its depth now or its pixel disagrees with where the pose
+            # puts it: a body that moved, a track that slid onto another surface) starts again here
+            off_px = np.linalg.norm(project(P_c, self.intr) - c_uv, axis=1)
+            fits = (off_px < CARRIED_MAX_OFF_PX) & (~has | (np.abs(P_c[:, 2] - z_m)
+                                                            < CARRIED_GATE_SIGMA * np.hypot(sig_c, sig_m)))
+            w_c, w_m = 1.0 / sig_c**2, np.where(has, 1.0 / sig_m**2, 0.0)
+            z_f = (P_c[:, 2] * w_c + z_m * w_m) / (w_c + w_m)
+            sig_f = np.maximum(1.0 / np.sqrt(w_c + w_m), CARRIED_SIGMA_FLOOR * depth_sigma_m(z_f))
+            P_c = P_c * (z_f / P_c[:, 2])[:, None]  # along the point's own ray: its bearing is kept
+            again = ~fits & has
+            P_c[again] = backproject(c_uv[again], z_m[again], self.intr)
+            sig_f[again] = sig_m[again]
+            keep_c = fits | again
+            c_uv, P_c, sig_f = c_uv[keep_c], P_c[keep_c], sig_f[keep_c]
+        else:
+            c_uv, P_c, sig_c = keep.reshape(-1, 2).astype(np.float32), np.zeros((0, 3)), np.zeros(0)
+            sig_f = sig_c
+        fresh = self._detect(gray, depth, c_uv)
+        if carry:
+            pts = fresh
+        else:
+            pts, c_uv = np.vstack([c_uv, fresh]).astype(np.float32), np.zeros((0, 2), np.float32)
+        z = sample_depth(depth, pts, cfg.min_depth_m, cfg.max_depth_m)
         ok = z > 0
-        self.tracks = pts[ok]
-        self.kf_uv = pts[ok].copy()
-        self.kf_P = backproject(pts[ok], z[ok], self.intr)
-        self.kf_count = int(ok.sum())
+        self.tracks = np.vstack([c_uv, pts[ok]]).astype(np.float32)
+        self.kf_uv = self.tracks.copy()
+        self.kf_P = np.vstack([P_c, backproject(pts[ok], z[ok], self.intr)])
+        self.kf_sigma = np.concatenate([sig_f, depth_sigma_m(z[ok])])
+        self.kf_count = len(self.tracks)
         self.kf_depth = depth
+        self.kf_gray = gray
         self.kf_stamp_ns = stamp_ns
         self.T_kf_prev = np.eye(4)
         self.R_kf_prev_gyro = np.eye(3)
@@ -341,8 +394,9 @@ class FlowOdometry:
         # rescan / new keyframe when too few points remain or after a fallback
         alive = int(good.sum())
         if res.source == "orb" or not res.ok or alive < max(cfg.min_points, cfg.keyframe_min_ratio * self.kf_count):
-            keep = tracked[good] if res.ok and res.source != "orb" else np.zeros((0, 2), np.float32)
-            self._new_keyframe(gray, depth_m, stamp_ns, keep)
+            flowed = res.ok and res.source == "flow"
+            keep = tracked[good] if flowed else np.zeros((0, 2), np.float32)
+            self._new_keyframe(gray, depth_m, stamp_ns, keep, carry=flowed and cfg.carry_points)
         self._remember(gray, depth_m, stamp_ns)
         return res
 
@@ -354,12 +408,22 @@ class FlowOdometry:
         if len(self.tracks) == 0:
             return self.tracks, np.zeros(0, bool)
         guess = None if R_prev_cur is None else rotate_pixels(self.tracks, R_prev_cur.T, self.intr)
-        return track_forward_backward(self.prev_gray, gray, self.tracks, guess, cfg.lk_window_px, cfg.lk_levels,
-                                      cfg.fb_max_px)
+        p1, good = track_forward_backward(self.prev_gray, gray, self.tracks, guess, cfg.lk_window_px, cfg.lk_levels,
+                                          cfg.fb_max_px)
+        if cfg.keyframe_tracking and self.kf_gray is not None and self.kf_gray is not self.prev_gray:
+            # each frame's flow errs by a fraction of a pixel, and chained from frame to frame the
+            # errors add up (on a slow walk, flows of a fraction of a pixel are biased toward
+            # whole pixels): the chained position is refined against the keyframe's own patch
+            q, ok = track_forward_backward(self.kf_gray, gray, self.kf_uv, p1, cfg.lk_window_px,
+                                           KEYFRAME_LK_LEVELS, cfg.fb_max_px)
+            use = good & ok & (np.linalg.norm(q - p1, axis=1) < KEYFRAME_REFINE_GATE_PX)
+            p1[use] = q[use]
+        return p1, good
 
     def _keep(self, tracked: np.ndarray, keep: np.ndarray) -> None:
         self.tracks = tracked[keep]
         self.kf_P = self.kf_P[keep]
+        self.kf_sigma = self.kf_sigma[keep]
         self.kf_uv = self.kf_uv[keep]
 
     def _confidence(self, inliers: int, total: int) -> float:
@@ -390,7 +454,7 @@ class FlowOdometry:
         if cfg.refine_depth:
             T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr,
                                          dense=self._dense(self.kf_depth, depth_m, int(inl.sum())),
-                                         ref_sigma_m=self._ref_sigma(P[inl]))
+                                         ref_sigma_m=self.kf_sigma[good][inl] if cfg.ref_depth_noise else None)
         T_kf_cur = se3.inv(T_cur_kf)
         T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
         self.T_kf_prev = T_kf_cur

@@ -1,0 +1,71 @@
+"""Method 2's tracks over many frames: flow refined against the keyframe, points carried across keyframes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from services.odometry import pose as se3
+from services.odometry.config import OdometryConfig
+from services.odometry.flow import FlowOdometry, depth_sigma_m, to_gray
+from services.odometry.synth import Scene, default_intrinsics, room
+
+FRAME_NS = 33_333_333
+
+
+@pytest.fixture(scope="module")
+def slow_walk():
+    """60 frames of a slow shuffle (5 mm per frame, 0.15 m/s, turning 0.02 deg per frame) down a corridor."""
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=3, front_m=30.0), intr)
+    truth = [se3.make(se3.exp_so3([0.0, math.radians(0.02 * i), 0.0]), [0.0, 0.0, 0.005 * i]) for i in range(60)]
+    return intr, [scene.render(T) for T in truth], truth
+
+
+def _chain(intr, frames, cfg):
+    fo = FlowOdometry(intr, cfg)
+    T = np.eye(4)
+    for i, (c, d) in enumerate(frames):
+        r = fo.step(c, d, i * FRAME_NS)
+        assert r.ok
+        if i:
+            T = T @ r.T_prev_cur
+    return fo, T
+
+
+def test_slow_walk_is_not_shortened_by_chained_flow(slow_walk):
+    # flows of a fraction of a pixel per frame, chained: their errors add up (measured: 4.3 cm
+    # short of 0.30 m). Refined against the keyframe's patch: 0.3 cm
+    intr, frames, truth = slow_walk
+    errs = {}
+    for kt in (False, True):
+        _, T = _chain(intr, frames, OdometryConfig(keyframe_tracking=kt))
+        errs[kt] = se3.relative_error(np.eye(4), T, np.eye(4), truth[-1])
+    (t_chained, _), (t_kf, r_kf) = errs[False], errs[True]
+    assert t_kf < 0.01 and r_kf < 0.1  # under 1 cm of 0.30 m
+    assert t_kf < t_chained / 3
+
+
+def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk):
+    intr, frames, truth = slow_walk
+    fo = FlowOdometry(intr, OdometryConfig(carry_points=True, keyframe_tracking=True))
+    for i in range(10):
+        c, d = frames[i]
+        assert fo.step(c, d, i * FRAME_NS).ok
+    # one point's keyframe depth is 0.5 m off: a body that moved since (or a track that slid)
+    fo.kf_P[0] *= (fo.kf_P[0, 2] + 0.5) / fo.kf_P[0, 2]
+    n = len(fo.tracks)
+    c, d = frames[10]
+    assert fo.step(c, d, 10 * FRAME_NS).ok
+    n_tracked = len(fo.tracks)
+    assert fo.keyframes == 1
+    fo._new_keyframe(to_gray(c), d, 10 * FRAME_NS, np.zeros((0, 2), np.float32), carry=True)
+    assert n_tracked <= n and len(fo.tracks) >= n_tracked
+    carried = slice(0, n_tracked)
+    P, sig = fo.kf_P[carried], fo.kf_sigma[carried]
+    # every carried point is where this frame's depth puts it (the moved one too: started again)
+    u = np.round(fo.tracks[carried, 0]).astype(int)
+    v = np.round(fo.tracks[carried, 1]).astype(int)
+    assert np.all(np.abs(P[:, 2] - d[v, u]) < 3 * depth_sigma_m(d[v, u]) + 0.01)
+    # fused with the first keyframe's depth: less noise than one measurement, down to the floor
+    assert np.median(sig / depth_sigma_m(P[:, 2])) < 0.8
