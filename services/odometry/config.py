@@ -48,11 +48,20 @@ class OdometryConfig:
     #: again from all of them (flow._guided_step).
     guided_retrack: bool = True
     #: A track that lives on past its keyframe keeps its 3-D point (moved by the pose, fused
-    #: with the new keyframe's depth) instead of taking a new one from the new depth (flow.py,
-    #: _new_keyframe): the keyframe's pose error then does not pass to every later pose.
-    carry_points: bool = False
-    #: Each track's chained flow is refined against the keyframe's image (flow.py, _track).
+    #: with the new keyframe's depth, started again when it no longer fits) instead of taking a
+    #: new one from the new depth (flow.py, _new_keyframe): the keyframe's pose error then does
+    #: not pass to every later pose. Tuning walks (seeds 101-108): mean drift 0.75 -> 0.48 %.
+    carry_points: bool = True
+    #: Each track's chained flow is refined against the keyframe's image (flow.py, _track). Off:
+    #: it removes a slow walk's bias in the unit scene (test_odometry_tracks.py) but made no
+    #: difference on the simulated walks at walking speed (tuning mean 0.75 -> 0.80 % alone,
+    #: 0.48 -> 0.56 % with carry_points) for +2 ms per frame.
     keyframe_tracking: bool = False
+    #: A flow step that turns far off the gyro (flow.py, GYRO_GATE_DEG) is a lock on a moving
+    #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
+    #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S).
+    #: Slow corridor walk (0.3 m/s, seed 101) with carry_points: 12.9 -> 1.4 % drift.
+    gyro_gate: bool = True
 
     # --- method 1: X-shape ----------------------------------------------------------------
     xshape_points: int = 41  # samples per diagonal of the X

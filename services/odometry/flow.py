@@ -69,6 +69,13 @@ GUIDED_MIN_DISTANCE_PX = 8
 GUIDED_BORDER_PX = 8
 #: Confidence reaches 1 at this many inliers.
 FULL_CONFIDENCE_INLIERS = 80
+#: gyro_gate: a flow step may turn the camera differently from the gyro by at most this much (deg
+#: per frame) plus this share of the gyro's rotation (its scale error and mounting, a few %). The
+#: gyro's own error per frame is ~0.003 deg of noise and ~0.03 deg of an uncorrected 1 deg/s bias,
+#: so only a gross error passes the gate: tracks held by a body moving past close by (a person
+#: overtaking at 1 m/s 1.5 m away turns ~1.3 deg per frame against the walls).
+GYRO_GATE_DEG = 0.3
+GYRO_GATE_SHARE = 0.1
 #: keyframe_tracking: the chained flow is refined against the keyframe's image from the chained
 #: position, so few pyramid levels; a refinement farther than the gate from it found another corner.
 KEYFRAME_LK_LEVELS = 1
@@ -264,6 +271,8 @@ class FlowResult:
     reason: str
     source: str = "flow"  # "flow" or "orb" (descriptor fallback) or "paper"
     outlier_pts: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
+    #: The tracks that agreed turned off the gyro: a body moving past holds the view
+    moving_body: bool = False
 
 
 class FlowOdometry:
@@ -389,6 +398,13 @@ class FlowOdometry:
             if not res.ok or res.confidence < cfg.flow_min_confidence:
                 # weak or lost track (a wide baseline, a fast turn): try descriptors, keep the better
                 fallback = self._orb_step(gray, depth_m, dt_s)
+                if fallback is not None:
+                    off_deg = self._gyro_disagrees_deg(fallback.T_prev_cur, R_prev_cur_gyro)
+                    if off_deg is not None:
+                        fallback = None if res.ok else FlowResult(
+                            False, None, 0.0, fallback.inliers, fallback.tracked,
+                            f"{res.reason}; ORB's matches turn {off_deg:.1f} deg off the gyro", "orb",
+                            moving_body=True)
                 if fallback is not None and (not res.ok or fallback.inliers > res.inliers):
                     res = fallback
         # rescan / new keyframe when too few points remain or after a fallback
@@ -426,6 +442,15 @@ class FlowOdometry:
         self.kf_sigma = self.kf_sigma[keep]
         self.kf_uv = self.kf_uv[keep]
 
+    def _gyro_disagrees_deg(self, T_prev_cur: np.ndarray, R_prev_cur_gyro: np.ndarray | None) -> float | None:
+        """How far (deg) a step's rotation is from the gyro's beyond the gate; None where it agrees
+        (or with no gyro, or the gate off)."""
+        if R_prev_cur_gyro is None or not self.cfg.gyro_gate:
+            return None
+        off_deg = math.degrees(float(np.linalg.norm(se3.log_so3(T_prev_cur[:3, :3].T @ R_prev_cur_gyro))))
+        gyro_deg = math.degrees(float(np.linalg.norm(se3.log_so3(R_prev_cur_gyro))))
+        return off_deg if off_deg > GYRO_GATE_DEG + GYRO_GATE_SHARE * gyro_deg else None
+
     def _confidence(self, inliers: int, total: int) -> float:
         if total <= 0:
             return 0.0
@@ -441,6 +466,20 @@ class FlowOdometry:
         T_cur_kf, inl = pnp_ransac(P, p, self.intr, cfg.ransac_reproj_px, T_guess)
         if T_cur_kf is None or inl.sum() < cfg.min_inliers:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "PnP found no consistent motion")
+        off_deg = self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T_cur_kf), R_prev_cur_gyro)
+        if off_deg is not None:
+            # the points that agree most turn off the gyro: they are on a body moving past (it
+            # fills the view when the walker is slow). The second consensus among the rest is
+            # the world if it turns as the gyro does
+            rest = np.flatnonzero(~inl)
+            T2, inl2 = pnp_ransac(P[rest], p[rest], self.intr, cfg.ransac_reproj_px)
+            if T2 is None or inl2.sum() < cfg.min_inliers or \
+                    self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T2), R_prev_cur_gyro) is not None:
+                return FlowResult(False, None, 0.0, int(inl.sum()), n_good,
+                                  f"the tracked points turn {off_deg:.1f} deg off the gyro (a moving body)",
+                                  moving_body=True)
+            T_cur_kf, inl = T2, np.zeros(len(P), bool)
+            inl[rest[inl2]] = True
         z_now = sample_depth(depth_m, p, cfg.min_depth_m, cfg.max_depth_m)
         # speed gate: a point whose depth now disagrees with the motion by more than a walker could
         # move since the keyframe is on a dynamic body

@@ -56,6 +56,10 @@ STILL_STEP_M = 0.003
 DARK_MEAN_GRAY = 12.0
 #: Share of pixels with depth under which the frame is "blank / too close" for every method.
 MIN_DEPTH_SHARE = 0.05
+#: After the flow saw a moving body hold its tracks (flow.py, gyro_gate), the whole-frame fit is not
+#: trusted for this long: a body passing close by stays in view ~1 s (the slow corridor walk, seed
+#: 101 at 0.3 m/s: 0.3 s of flow refused, then the fit took the body for the walk for 0.7 s).
+MOVING_BODY_HOLD_S = 1.0
 
 
 @dataclass
@@ -120,6 +124,7 @@ class Odometer:
         self.prev_stamp_ns: int | None = None
         self.still_since_ns: int | None = None
         self.speed_hist: deque = deque(maxlen=10)
+        self.moving_body_ns: int | None = None  # when the flow last saw a moving body hold its tracks
         self.frames = 0
         self.invalid = 0
 
@@ -258,6 +263,17 @@ class Odometer:
         if depth_share < MIN_DEPTH_SHARE:
             self.fit.remember(gray, depth_m)
             return None, "none", f"no depth ({depth_share:.0%} of pixels): too close or blank", 0.0, False, None
+        if fl.moving_body:
+            self.moving_body_ns = stamp_ns
+        if self.moving_body_ns is not None and stamp_ns - self.moving_body_ns < MOVING_BODY_HOLD_S * 1e9:
+            # what the flow's tracks saw move against the gyro fills the view: the whole-frame fit
+            # would take it for the walker's motion too. The flow's own weak steps still pass
+            # the gyro's check
+            self.fit.remember(gray, depth_m)
+            if fl.ok:
+                return fl.T_prev_cur, "flow", f"weak: only {fl.inliers} points (a moving body in view)", \
+                    fl.confidence, fl.confidence > 0.1, None
+            return None, "none", f"a moving body fills the view: {fl.reason}; wall: {xs.reason}", 0.0, False, None
         r3 = self.fit.step(gray, depth_m, roll, prior, want_mask=want_mask)
         if r3.ok:
             step = r3.T_prev_cur

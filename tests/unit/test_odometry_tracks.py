@@ -8,7 +8,7 @@ import pytest
 from services.odometry import pose as se3
 from services.odometry.config import OdometryConfig
 from services.odometry.flow import FlowOdometry, depth_sigma_m, to_gray
-from services.odometry.synth import Scene, default_intrinsics, room
+from services.odometry.synth import Plane, Scene, default_intrinsics, room
 
 FRAME_NS = 33_333_333
 
@@ -69,3 +69,29 @@ def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk)
     assert np.all(np.abs(P[:, 2] - d[v, u]) < 3 * depth_sigma_m(d[v, u]) + 0.01)
     # fused with the first keyframe's depth: less noise than one measurement, down to the floor
     assert np.median(sig / depth_sigma_m(P[:, 2])) < 0.8
+
+
+
+def test_gyro_gate_refuses_tracks_that_turn_off_the_gyro():
+    # the view turns 1 deg per frame. With the gyro saying so the steps pass; with the gyro saying
+    # "no turn", what the tracks see turning is not the world (a body moving past close by, which
+    # the slow corridor walk showed: services/odometry/README.md) and no second consensus of them
+    # turns with the gyro: refused, and said why
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=3), intr)
+    truth = [se3.make(se3.exp_so3([0.0, math.radians(1.0 * i), 0.0]), [0.0, 0.0, 0.01 * i]) for i in range(4)]
+    frames = [scene.render(T) for T in truth]
+    R_gyro = truth[0][:3, :3].T @ truth[1][:3, :3]
+    for gyro, should_pass in ((R_gyro, True), (np.eye(3), False)):
+        for gate in (False, True):
+            fo = FlowOdometry(intr, OdometryConfig(gyro_gate=gate))
+            for i, (c, d) in enumerate(frames):
+                r = fo.step(c, d, i * FRAME_NS, R_prev_cur_gyro=gyro)
+                if i == 0:
+                    continue
+                if should_pass or not gate:
+                    assert r.ok and not r.moving_body
+                    t_err, r_err = se3.relative_error(np.eye(4), r.T_prev_cur, truth[i - 1], truth[i])
+                    assert t_err < 0.003 and r_err < 0.05
+                else:
+                    assert not r.ok and r.moving_body and "off the gyro" in r.reason
