@@ -103,3 +103,22 @@ def test_a_step_faster_than_walking_is_rejected():
     assert ests[0].valid and ests[2].valid
     assert not ests[1].valid and "implausible speed 15.0 m/s" in ests[1].reason
     assert abs(ests[2].T_w_c[2, 3] - 0.08) < 1e-6  # only the two plausible steps count
+
+
+def test_a_moving_body_holding_the_tracks_is_not_taken_for_the_walk_by_any_method():
+    # the tracks turn 1 deg per frame while the gyro says still: what they follow moves (a body
+    # passing close by). Neither the flow nor the whole-frame fit (which sees the same image) is
+    # trusted: the step is invalid and says why, the position holds
+    from services.odometry import pose as se3
+    from services.odometry.synth import Scene, room
+
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=3), intr)
+    odo = Odometer(intr, OdometryConfig(), "auto")
+    for k in range(8):
+        c, d = scene.render(se3.make(se3.exp_so3([0.0, math.radians(1.0 * k), 0.0]), [0.0, 0.0, 0.0]))
+        est = odo.process(c, d, k * FRAME_NS, _imu(k))
+        if k:
+            assert est.method not in ("fit", "flow") and not est.valid, est.reason
+            assert "moving body" in est.reason
+    assert np.linalg.norm(est.T_w_c[:3, 3]) < 1e-9
