@@ -49,9 +49,9 @@ class OdometryConfig:
     guided_retrack: bool = True
     #: A track that lives on past its keyframe keeps its 3-D point (moved by the pose, fused
     #: with the new keyframe's depth, started again when it no longer fits) instead of taking a
-    #: new one from the new depth (flow.py, _new_keyframe): the keyframe's pose error then does
-    #: not pass to every later pose. Tuning walks (seeds 101-108): mean drift 0.75 -> 0.48 %.
-    carry_points: bool = True
+    #: new one from the new depth (flow.py, _new_keyframe). Off: tuning walks 0.75 -> 0.48 % mean
+    #: drift, but no change on 40 fresh walks (better on 19, worse on 21; services/odometry/README.md).
+    carry_points: bool = False
     #: Each track's chained flow is refined against the keyframe's image (flow.py, _track). Off:
     #: it removes a slow walk's bias in the unit scene (test_odometry_tracks.py) but made no
     #: difference on the simulated walks at walking speed (tuning mean 0.75 -> 0.80 % alone,
@@ -59,9 +59,10 @@ class OdometryConfig:
     keyframe_tracking: bool = False
     #: A flow step that turns far off the gyro (flow.py, GYRO_GATE_DEG) is a lock on a moving
     #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
-    #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S).
-    #: Slow corridor walk (0.3 m/s, seed 101) with carry_points: 12.9 -> 1.4 % drift.
-    gyro_gate: bool = True
+    #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S). Off:
+    #: slow corridor 101 17.4 -> 1.4 % drift (with carry_points), but slow corridor 10 0.75 ->
+    #: 2.63 %, and the replay tests over a loaded bus walked 8-25 % short with it on.
+    gyro_gate: bool = False
 
     # --- method 1: X-shape ----------------------------------------------------------------
     xshape_points: int = 41  # samples per diagonal of the X

@@ -114,7 +114,7 @@ def test_a_moving_body_holding_the_tracks_is_not_taken_for_the_walk_by_any_metho
 
     intr = default_intrinsics(320, 240)
     scene = Scene(room(seed=3), intr)
-    odo = Odometer(intr, OdometryConfig(), "auto")
+    odo = Odometer(intr, OdometryConfig(gyro_gate=True), "auto")
     for k in range(8):
         c, d = scene.render(se3.make(se3.exp_so3([0.0, math.radians(1.0 * k), 0.0]), [0.0, 0.0, 0.0]))
         est = odo.process(c, d, k * FRAME_NS, _imu(k))
