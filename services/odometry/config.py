@@ -61,7 +61,7 @@ class OdometryConfig:
     #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
     #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S). Off:
     #: slow corridor 101 17.4 -> 1.4 % drift (with carry_points), but slow corridor 10 0.75 ->
-    #: 2.63 %, and the replay tests over a loaded bus walked 8-25 % short with it on.
+    #: 2.63 %, and the replay tests over a loaded bus walked 8-23 % short with it on.
     gyro_gate: bool = False
 
     # --- method 1: X-shape ----------------------------------------------------------------
