@@ -351,8 +351,7 @@ class FlowOdometry:
             keep_c = fits | again
             c_uv, P_c, sig_f = c_uv[keep_c], P_c[keep_c], sig_f[keep_c]
         else:
-            c_uv, P_c, sig_c = keep.reshape(-1, 2).astype(np.float32), np.zeros((0, 3)), np.zeros(0)
-            sig_f = sig_c
+            c_uv, P_c, sig_f = keep.reshape(-1, 2).astype(np.float32), np.zeros((0, 3)), np.zeros(0)
         fresh = self._detect(gray, depth, c_uv)
         if carry:
             pts = fresh
@@ -493,7 +492,7 @@ class FlowOdometry:
         if cfg.refine_depth:
             T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr,
                                          dense=self._dense(self.kf_depth, depth_m, int(inl.sum())),
-                                         ref_sigma_m=self.kf_sigma[good][inl] if cfg.ref_depth_noise else None)
+                                         ref_sigma_m=self._ref_sigma(P[inl], self.kf_sigma[good][inl]))
         T_kf_cur = se3.inv(T_cur_kf)
         T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
         self.T_kf_prev = T_kf_cur
@@ -506,9 +505,12 @@ class FlowOdometry:
         n_inl = int(inl.sum())
         return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers)
 
-    def _ref_sigma(self, P: np.ndarray) -> np.ndarray | None:
-        """The depth noise of reference points, when the refinement is to account for it."""
-        return depth_sigma_m(P[:, 2]) if self.cfg.ref_depth_noise else None
+    def _ref_sigma(self, P: np.ndarray, sigma_m: np.ndarray | None = None) -> np.ndarray | None:
+        """The depth noise of reference points (``sigma_m`` where known, e.g. fused carried points;
+        else one measurement's at their depth), when the refinement is to account for it."""
+        if not self.cfg.ref_depth_noise:
+            return None
+        return depth_sigma_m(P[:, 2]) if sigma_m is None else sigma_m
 
     def _dense(self, ref_depth: np.ndarray | None, depth_m: np.ndarray, corners: int) -> tuple | None:
         """The dense terms' inputs for refine_with_depth (None: off, enough corners, or too

@@ -60,6 +60,8 @@ MIN_DEPTH_SHARE = 0.05
 #: trusted for this long: a body passing close by stays in view ~1 s (the slow corridor walk, seed
 #: 101 at 0.3 m/s: 0.3 s of flow refused, then the fit took the body for the walk for 0.7 s).
 MOVING_BODY_HOLD_S = 1.0
+#: A weak flow step (too few points to be confident) still counts as valid above this confidence.
+WEAK_FLOW_MIN_CONFIDENCE = 0.1
 
 
 @dataclass
@@ -272,7 +274,7 @@ class Odometer:
             self.fit.remember(gray, depth_m)
             if fl.ok:
                 return fl.T_prev_cur, "flow", f"weak: only {fl.inliers} points (a moving body in view)", \
-                    fl.confidence, fl.confidence > 0.1, None
+                    fl.confidence, fl.confidence > WEAK_FLOW_MIN_CONFIDENCE, None
             return None, "none", f"a moving body fills the view: {fl.reason}; wall: {xs.reason}", 0.0, False, None
         r3 = self.fit.step(gray, depth_m, roll, prior, want_mask=want_mask)
         if r3.ok:
@@ -281,7 +283,7 @@ class Odometer:
                 step = se3.make(R_gyro, step[:3, 3])
             return step, "fit", f"whole-frame fit; flow: {fl.reason}; wall: {xs.reason}", r3.confidence, True, r3.mask
         if fl.ok:  # weak but the only thing that agrees with itself
-            return fl.T_prev_cur, "flow", f"weak: only {fl.inliers} points", fl.confidence, fl.confidence > 0.1, None
+            return fl.T_prev_cur, "flow", f"weak: only {fl.inliers} points", fl.confidence, fl.confidence > WEAK_FLOW_MIN_CONFIDENCE, None
         return None, "none", f"nothing to trust: flow: {fl.reason}; wall: {xs.reason}; fit: {r3.reason}", 0.0, False, r3.mask
 
     def summary(self) -> dict:
