@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from wayguide.errors import ConfigError
 
 METHODS = ("auto", "xshape", "flow", "fit", "paper-flow")
+#: A prefilter wider than this smooths away the corners flow needs (its window is 15 px).
+MAX_PREFILTER_SIGMA_PX = 3.0
 
 
 @dataclass
@@ -63,6 +65,17 @@ class OdometryConfig:
     #: slow corridor 101 17.4 -> 1.4 % drift (with carry_points), but slow corridor 10 0.75 ->
     #: 2.63 %, and the replay tests over a loaded bus walked 8-23 % short with it on.
     gyro_gate: bool = False
+    #: Sigma (px) of a Gaussian that smooths the image flow tracks (flow.prefilter; 0 = off).
+    #: Optical flow on an under-sampled (aliased) image is biased toward whole-pixel motion
+    #: ("peak locking", known from particle image velocimetry): the simulator's images are point
+    #: samples of nearest-texel textures, a sharpened camera image is close to that. Sigma 1 px
+    #: takes the image's content at the Nyquist frequency (0.5 cycles/px) down to 1.4 % (the
+    #: 7-tap kernel; exp(-2 pi^2 sigma^2 0.25) = 0.7 % for the continuous Gaussian) and keeps 98 %
+    #: of a 32-px period: an anti-aliasing criterion, not a value fitted to the walks. Off: at 1 px
+    #: it cut the tracks' lag behind the true expansion 3x (street seed 2, simulator exact:
+    #: -0.050 -> -0.017 px per track), but the drift of 16 tuning walks did not change (mean
+    #: 0.63 -> 0.61 %, better on 10, worse on 6, +-0.14 % standard error; services/odometry/README.md).
+    track_prefilter_sigma_px: float = 0.0
 
     # --- method 1: X-shape ----------------------------------------------------------------
     xshape_points: int = 41  # samples per diagonal of the X
@@ -104,5 +117,8 @@ class OdometryConfig:
         if self.min_inliers < 4 or self.min_points < self.min_inliers:
             raise ConfigError(f"config [odometry]: expected 4 <= min_inliers <= min_points, got "
                               f"{self.min_inliers}, {self.min_points}")
+        if not 0 <= self.track_prefilter_sigma_px <= MAX_PREFILTER_SIGMA_PX:
+            raise ConfigError(f"config [odometry].track_prefilter_sigma_px: expected 0 <= sigma <= "
+                              f"{MAX_PREFILTER_SIGMA_PX}, got {self.track_prefilter_sigma_px}")
         if self.fit_width_px < 40:
             raise ConfigError(f"config [odometry].fit_width_px: expected >= 40, got {self.fit_width_px}")

@@ -89,6 +89,17 @@ CARRIED_SIGMA_FLOOR = 0.5
 #: and its track within this many pixels of its projection (the pose was solved to ~0.3 px).
 CARRIED_GATE_SIGMA = 3.0
 CARRIED_MAX_OFF_PX = 1.0
+#: The tracked image is smoothed by a Gaussian of ``track_prefilter_sigma_px`` before corners are
+#: found and flowed (0 = off). The Gaussian's kernel is cut at this many sigmas.
+PREFILTER_TRUNCATE_SIGMAS = 3.0
+
+
+def prefilter(gray: np.ndarray, sigma_px: float) -> np.ndarray:
+    """The image flow tracks: ``gray`` smoothed against aliasing (see ``track_prefilter_sigma_px``)."""
+    if sigma_px <= 0:
+        return gray
+    k = 2 * int(math.ceil(PREFILTER_TRUNCATE_SIGMAS * sigma_px)) + 1
+    return cv2.GaussianBlur(gray, (k, k), sigma_px, borderType=cv2.BORDER_REPLICATE)
 
 
 def to_gray(color_bgr: np.ndarray) -> np.ndarray:
@@ -288,7 +299,8 @@ class FlowOdometry:
         self.reset()
 
     def reset(self) -> None:
-        self.prev_gray: np.ndarray | None = None
+        self.prev_gray: np.ndarray | None = None  # the tracked (pre-filtered) image
+        self.prev_raw: np.ndarray | None = None  # the same unfiltered (ORB describes it)
         self.prev_depth: np.ndarray | None = None
         self.prev_stamp_ns: int | None = None
         self.kf_P = np.zeros((0, 3))  # 3-D of each track in the keyframe
@@ -374,11 +386,12 @@ class FlowOdometry:
     # -- the step -------------------------------------------------------------------------
     def step(self, color_or_gray: np.ndarray, depth_m: np.ndarray, stamp_ns: int,
              R_prev_cur_gyro: np.ndarray | None = None, gyro_rate_radps: float = 0.0) -> FlowResult:
-        gray = to_gray(color_or_gray)
+        raw = to_gray(color_or_gray)
         cfg = self.cfg
+        gray = prefilter(raw, cfg.track_prefilter_sigma_px)
         if self.prev_gray is None:
             self._new_keyframe(gray, depth_m, stamp_ns, np.zeros((0, 2), np.float32))
-            self._remember(gray, depth_m, stamp_ns)
+            self._remember(gray, raw, depth_m, stamp_ns)
             return FlowResult(True, np.eye(4), 0.0, 0, len(self.tracks), "first frame")
         dt_s = max((stamp_ns - self.prev_stamp_ns) * 1e-9, 1e-3)
         if self.mode == "paper" and gyro_rate_radps > cfg.max_rotation_radps:
@@ -386,7 +399,7 @@ class FlowOdometry:
             self.resets += 1
             R = R_prev_cur_gyro if R_prev_cur_gyro is not None else np.eye(3)
             self._new_keyframe(gray, depth_m, stamp_ns, np.zeros((0, 2), np.float32))
-            self._remember(gray, depth_m, stamp_ns)
+            self._remember(gray, raw, depth_m, stamp_ns)
             return FlowResult(False, se3.make(R, np.zeros(3)), 0.0, 0, 0, "fast rotation: tracks reset", "paper")
 
         tracked, good = self._track(gray, R_prev_cur_gyro)
@@ -396,7 +409,7 @@ class FlowOdometry:
             res = self._pnp_step(tracked, good, depth_m, dt_s, R_prev_cur_gyro)
             if not res.ok or res.confidence < cfg.flow_min_confidence:
                 # weak or lost track (a wide baseline, a fast turn): try descriptors, keep the better
-                fallback = self._orb_step(gray, depth_m, dt_s)
+                fallback = self._orb_step(gray, raw, depth_m, dt_s)
                 if fallback is not None:
                     off_deg = self._gyro_disagrees_deg(fallback.T_prev_cur, R_prev_cur_gyro)
                     if off_deg is not None:
@@ -412,11 +425,11 @@ class FlowOdometry:
             flowed = res.ok and res.source == "flow"
             keep = tracked[good] if flowed else np.zeros((0, 2), np.float32)
             self._new_keyframe(gray, depth_m, stamp_ns, keep, carry=flowed and cfg.carry_points)
-        self._remember(gray, depth_m, stamp_ns)
+        self._remember(gray, raw, depth_m, stamp_ns)
         return res
 
-    def _remember(self, gray, depth, stamp_ns) -> None:
-        self.prev_gray, self.prev_depth, self.prev_stamp_ns = gray, depth, stamp_ns
+    def _remember(self, gray, raw, depth, stamp_ns) -> None:
+        self.prev_gray, self.prev_raw, self.prev_depth, self.prev_stamp_ns = gray, raw, depth, stamp_ns
 
     def _track(self, gray: np.ndarray, R_prev_cur: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.cfg
@@ -525,11 +538,12 @@ class FlowOdometry:
             return None
         return src, dn.surface(depth_m, self.intr, cfg.min_depth_m, cfg.max_depth_m), cfg.dense_weight
 
-    def _orb_step(self, gray, depth_m, dt_s) -> FlowResult | None:
-        """Descriptor matching previous -> current frame when flow has lost the track."""
+    def _orb_step(self, gray, raw, depth_m, dt_s) -> FlowResult | None:
+        """Descriptor matching previous -> current frame when flow has lost the track (ORB on the
+        unfiltered images ``raw``; the re-tracking on the tracked ones ``gray``)."""
         cfg = self.cfg
-        k0, d0 = self.orb.detectAndCompute(self.prev_gray, None)
-        k1, d1 = self.orb.detectAndCompute(gray, None)
+        k0, d0 = self.orb.detectAndCompute(self.prev_raw, None)
+        k1, d1 = self.orb.detectAndCompute(raw, None)
         if d0 is None or d1 is None or len(k0) < cfg.min_inliers or len(k1) < cfg.min_inliers:
             return None
         pairs = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(d0, d1, k=2)

@@ -246,6 +246,10 @@ class Odometer:
         depth_share = float(np.mean((depth_m >= cfg.min_depth_m) & (depth_m <= cfg.max_depth_m)))
         fl = self.flow.step(gray, depth_m, stamp_ns, R_gyro, rate)
         self.last_flow_inliers = fl.inliers
+        if fl.moving_body:
+            # recorded whatever is chosen below: a body seen on a frame the X-shape or the
+            # darkness branch decides still holds the fit off for the next frames
+            self.moving_body_ns = stamp_ns
         xs = self.xshape.step(depth_m, stamp_ns, R_gyro)
         if mean < DARK_MEAN_GRAY and not xs.ok:
             self.fit.remember(gray, depth_m)
@@ -265,8 +269,6 @@ class Odometer:
         if depth_share < MIN_DEPTH_SHARE:
             self.fit.remember(gray, depth_m)
             return None, "none", f"no depth ({depth_share:.0%} of pixels): too close or blank", 0.0, False, None
-        if fl.moving_body:
-            self.moving_body_ns = stamp_ns
         if self.moving_body_ns is not None and stamp_ns - self.moving_body_ns < MOVING_BODY_HOLD_S * 1e9:
             # what the flow's tracks saw move against the gyro fills the view: the whole-frame fit
             # would take it for the walker's motion too. The flow's own weak steps still pass

@@ -122,3 +122,33 @@ def test_a_moving_body_holding_the_tracks_is_not_taken_for_the_walk_by_any_metho
             assert est.method not in ("fit", "flow") and not est.valid, est.reason
             assert "moving body" in est.reason
     assert np.linalg.norm(est.T_w_c[:3, 3]) < 1e-9
+
+
+def test_a_moving_body_seen_on_a_wall_frame_still_holds_the_fit_off():
+    # the flow refuses a lock on a moving body on a frame where the X-shape's wall is chosen; on
+    # the next frames (no wall, flow lost) the whole-frame fit, which sees the same body, must not
+    # be taken for the walk either (fusion.MOVING_BODY_HOLD_S)
+    from services.odometry.flow import FlowResult
+    from services.odometry.xshape import Wall, XShapeResult
+
+    intr = default_intrinsics(320, 240)
+    odo = Odometer(intr, OdometryConfig(gyro_gate=True), "auto")
+    c = np.full((240, 320, 3), 120, np.uint8)
+    d = np.full((240, 320), 2.0, np.float32)
+    odo.process(c, d, 0, _imu(0))
+    flows = iter([FlowResult(False, None, 0.0, 0, 40, "turns off the gyro", moving_body=True)]
+                 + [FlowResult(False, None, 0.0, 0, 0, "lost")] * 3)
+    walls = iter([True, False, False, False])
+    odo.flow.step = lambda *a, **k: next(flows)
+    wall = Wall(np.array([0.0, 0.0, 1.0]), 2.0, 2.0, 1.0, 0.0)
+    odo.xshape.step = lambda *a, **k: XShapeResult(True, np.eye(4), 0.0, 0.9, "a wall", wall) if next(walls) \
+        else XShapeResult(False, None, 0.0, 0.0, "no wall")
+    fit_calls = []
+    real_fit = odo.fit.step
+    odo.fit.step = lambda *a, **k: fit_calls.append(1) or real_fit(*a, **k)
+    est = odo.process(c, d, FRAME_NS, _imu(1))
+    assert est.method == "xshape"
+    for k in (2, 3, 4):
+        est = odo.process(c, d, k * FRAME_NS, _imu(k))
+        assert est.method == "none" and not est.valid and "moving body" in est.reason, est.reason
+    assert not fit_calls

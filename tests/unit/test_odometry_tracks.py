@@ -7,7 +7,8 @@ import pytest
 
 from services.odometry import pose as se3
 from services.odometry.config import OdometryConfig
-from services.odometry.flow import FlowOdometry, depth_sigma_m, to_gray
+from services.odometry.flow import FlowOdometry, depth_sigma_m, prefilter, to_gray
+from wayguide.errors import ConfigError
 from services.odometry.synth import Plane, Scene, default_intrinsics, room
 
 FRAME_NS = 33_333_333
@@ -95,3 +96,25 @@ def test_gyro_gate_refuses_tracks_that_turn_off_the_gyro():
                     assert t_err < 0.003 and r_err < 0.05
                 else:
                     assert not r.ok and r.moving_body and "off the gyro" in r.reason
+
+
+def test_prefilter_takes_out_what_aliases_and_keeps_what_flow_tracks():
+    # flow on an under-sampled image is biased toward whole-pixel motion (config.py,
+    # track_prefilter_sigma_px): the prefilter must take the content at the Nyquist frequency
+    # out and leave the texture a 15-px window tracks
+    cols = np.arange(64)
+    nyquist = np.tile(np.where(cols % 2 == 0, 228, 28).astype(np.uint8), (48, 1))
+    slow = np.tile((128 + 100 * np.sin(2 * np.pi * cols / 32)).astype(np.uint8), (48, 1))
+    f_nyq = prefilter(nyquist, 1.0)[:, 8:-8].astype(float)
+    f_slow = prefilter(slow, 1.0)[:, 8:-8].astype(float)
+    assert np.ptp(f_nyq) <= 0.02 * 200 + 1  # 1.4 % of its contrast left (+ rounding to grey levels)
+    amp = np.ptp(f_slow) / np.ptp(slow[:, 8:-8].astype(float))
+    assert amp > 0.95
+    assert prefilter(slow, 0.0) is slow  # 0 = off, the image itself
+
+
+def test_prefilter_setting_is_checked():
+    with pytest.raises(ConfigError, match="track_prefilter_sigma_px"):
+        OdometryConfig(track_prefilter_sigma_px=-1.0).validate()
+    with pytest.raises(ConfigError, match="expected 0 <= sigma"):
+        OdometryConfig(track_prefilter_sigma_px=10.0).validate()
