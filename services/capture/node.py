@@ -106,6 +106,7 @@ class CaptureService:
         }
         self.counters: dict[str, int] = {
             "frames_sent": 0, "frames_dropped": 0, "frames_corrupt": 0, "imu_batches": 0, "imu_samples": 0,
+            "imu_corrupt": 0,
             "side_frames_sent": 0, "control_applied": 0, "control_rejected": 0, "control_malformed": 0,
             "device_errors": 0, "replayed": 0, "replay_skipped": 0,
         }
@@ -251,6 +252,10 @@ class CaptureService:
     def publish_frame(self, frame: Frame) -> bool:
         """Publish one front frame (and the enabled sides in it). False if it was dropped."""
         front = self.cameras["front"]
+        # the IMU samples first: they are good whatever the images are (a corrupt image must not
+        # lose them), and a subscriber woken by this frame's images then finds the samples that
+        # end at it already there (odometry pairs the gyro's rotation with the frame's interval)
+        self._publish_imu(frame)
         try:
             check_frame(frame, frame.intrinsics.get("front"))
         except FrameError as exc:
@@ -280,7 +285,6 @@ class CaptureService:
             self.report_error("front", "encode", str(exc))
             return False
         self._maybe_info("front", stamp)
-        self._publish_imu(frame)
         with self._lock:
             front.sent += 1
             self.counters["frames_sent"] += 1
@@ -305,8 +309,13 @@ class CaptureService:
         stamps = [s[0] for s in frame.imu]
         accel = [list(s[1]) for s in frame.imu]
         gyro = [list(s[2]) for s in frame.imu]
-        self.bus.publish("camera/front/imu",
-                         ImuBatch(header(frame.seq, FRAME_IDS["front"], frame.stamp_ns), stamps, accel, gyro))
+        try:
+            self.bus.publish("camera/front/imu",
+                             ImuBatch(header(frame.seq, FRAME_IDS["front"], frame.stamp_ns), stamps, accel, gyro))
+        except SchemaError as exc:  # a malformed batch (NaN, mismatched lengths): the frame still goes
+            self.count("imu_corrupt")
+            self.report_error("front", "imu", str(exc), dropped=False)
+            return
         with self._lock:
             self.counters["imu_batches"] += 1
             self.counters["imu_samples"] += len(stamps)

@@ -316,6 +316,7 @@ class FlowOdometry:
         self.R_kf_prev_gyro = np.eye(3)
         self.resets = 0
         self.keyframes = 0
+        self._gyro_judges = True
 
     # -- features -------------------------------------------------------------------------
     def _detect(self, gray: np.ndarray, depth: np.ndarray, existing: np.ndarray) -> np.ndarray:
@@ -385,7 +386,11 @@ class FlowOdometry:
 
     # -- the step -------------------------------------------------------------------------
     def step(self, color_or_gray: np.ndarray, depth_m: np.ndarray, stamp_ns: int,
-             R_prev_cur_gyro: np.ndarray | None = None, gyro_rate_radps: float = 0.0) -> FlowResult:
+             R_prev_cur_gyro: np.ndarray | None = None, gyro_rate_radps: float = 0.0,
+             gyro_judges: bool = True) -> FlowResult:
+        """One frame. ``gyro_judges``: the gyro's rotation spans this frame's interval, so the
+        gyro gate may judge the step by it (a late or short batch still guides the tracking)."""
+        self._gyro_judges = gyro_judges
         raw = to_gray(color_or_gray)
         cfg = self.cfg
         gray = prefilter(raw, cfg.track_prefilter_sigma_px)
@@ -457,7 +462,7 @@ class FlowOdometry:
     def _gyro_disagrees_deg(self, T_prev_cur: np.ndarray, R_prev_cur_gyro: np.ndarray | None) -> float | None:
         """How far (deg) a step's rotation is from the gyro's beyond the gate; None where it agrees
         (or with no gyro, or the gate off)."""
-        if R_prev_cur_gyro is None or not self.cfg.gyro_gate:
+        if R_prev_cur_gyro is None or not self.cfg.gyro_gate or not self._gyro_judges:
             return None
         off_deg = math.degrees(float(np.linalg.norm(se3.log_so3(T_prev_cur[:3, :3].T @ R_prev_cur_gyro))))
         gyro_deg = math.degrees(float(np.linalg.norm(se3.log_so3(R_prev_cur_gyro))))

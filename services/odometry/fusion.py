@@ -62,6 +62,12 @@ MIN_DEPTH_SHARE = 0.05
 MOVING_BODY_HOLD_S = 1.0
 #: A weak flow step (too few points to be confident) still counts as valid above this confidence.
 WEAK_FLOW_MIN_CONFIDENCE = 0.1
+#: The gyro's rotation of a step judges the flow's (gyro_gate) only when its samples span the
+#: frame interval to within this at both ends: at 200 Hz the last sample before a frame is up to
+#: 5 ms older, plus 1 ms of stamp jitter; a 30 deg/s head turn in 8 ms is 0.24 deg, under the
+#: gate's 0.3 deg. A batch that arrived late (its samples then come with the next frame) would
+#: otherwise make good steps look like a body moving past (the replay tests walked short).
+GYRO_SPAN_SLACK_NS = 8_000_000
 
 
 @dataclass
@@ -127,6 +133,9 @@ class Odometer:
         self.still_since_ns: int | None = None
         self.speed_hist: deque = deque(maxlen=10)
         self.moving_body_ns: int | None = None  # when the flow last saw a moving body hold its tracks
+        self.gyro_last_ns: int | None = None  # the newest gyro sample integrated so far
+        self._gyro_spans = False  # this step's gyro batch spans its frame interval
+        self.gyro_gaps = 0  # steps whose gyro samples did not span the frame interval
         self.frames = 0
         self.invalid = 0
 
@@ -137,6 +146,10 @@ class Odometer:
         imu = list(imu)
         R_gyro: np.ndarray | None = None
         has_gyro = any(s[2] is not None for s in imu)
+        gyro_ns = [int(s[0]) for s in imu if s[2] is not None]
+        spans = self._gyro_spans_step(gyro_ns, stamp_ns)
+        if gyro_ns:
+            self.gyro_last_ns = max(gyro_ns) if self.gyro_last_ns is None else max(self.gyro_last_ns, max(gyro_ns))
         if imu:
             R_batch = self.attitude.update(imu)
             self.is_standing = self.standing.update(imu)
@@ -149,6 +162,9 @@ class Odometer:
             self.T_w_c = se3.make(R0, np.zeros(3))
         dt_s = 1.0 / 30 if self.prev_stamp_ns is None else max((stamp_ns - self.prev_stamp_ns) * 1e-9, 1e-3)
 
+        if not first and has_gyro and not spans:
+            self.gyro_gaps += 1
+        self._gyro_spans = spans
         step, method, reason, conf, ok, mask = self._choose(gray, depth_m, stamp_ns, R_gyro, att, first, want_mask)
         R_gyro_corr = None
         if R_gyro is not None and cfg.gyro_fusion and not first:
@@ -214,6 +230,14 @@ class Odometer:
                         float(np.clip(conf, 0.0, 1.0)), bool(ok), step_m,
                         float(np.median(self.speed_hist)) if not first else None, ms, mask)
 
+    def _gyro_spans_step(self, gyro_ns: list[int], stamp_ns: int) -> bool:
+        """Whether this batch's gyro rotation (from the newest sample integrated before it to its
+        own newest) covers the interval from the previous frame to this one."""
+        if not gyro_ns or self.prev_stamp_ns is None or self.gyro_last_ns is None:
+            return False
+        return abs(self.gyro_last_ns - self.prev_stamp_ns) <= GYRO_SPAN_SLACK_NS and \
+            abs(stamp_ns - max(gyro_ns)) <= GYRO_SPAN_SLACK_NS
+
     # -----------------------------------------------------------------------------------------
     def _choose(self, gray, depth_m, stamp_ns, R_gyro, att, first, want_mask):
         """(step or None, method, reason, confidence, valid, mask)."""
@@ -228,7 +252,7 @@ class Odometer:
             self.xshape.step(depth_m, stamp_ns, R_gyro)
             return np.eye(4), m if m != "auto" else "start", "first frame", 1.0, True, None
         if m in ("flow", "paper-flow"):
-            r = self.flow.step(gray, depth_m, stamp_ns, R_gyro, rate)
+            r = self.flow.step(gray, depth_m, stamp_ns, R_gyro, rate, gyro_judges=self._gyro_spans)
             self.last_flow_inliers = r.inliers
             return (r.T_prev_cur if r.ok else None), "flow" if m == "flow" else m, r.reason, r.confidence, r.ok, None
         if m == "fit":
@@ -244,7 +268,7 @@ class Odometer:
         # ---- auto ----
         mean = float(gray.mean())
         depth_share = float(np.mean((depth_m >= cfg.min_depth_m) & (depth_m <= cfg.max_depth_m)))
-        fl = self.flow.step(gray, depth_m, stamp_ns, R_gyro, rate)
+        fl = self.flow.step(gray, depth_m, stamp_ns, R_gyro, rate, gyro_judges=self._gyro_spans)
         self.last_flow_inliers = fl.inliers
         if fl.moving_body:
             # recorded whatever is chosen below: a body seen on a frame the X-shape or the

@@ -43,6 +43,15 @@ IMU_QUEUE = 2000
 TIME_JUMP_BACK_NS = 500_000_000
 #: No frame for this long: the heartbeat says degraded.
 FRAME_TIMEOUT_S = 1.0
+#: The IMU batch that ends at a frame travels on its own key and may arrive after the frame's
+#: images: a frame whose samples do not reach its stamp yet waits this long for them (capture
+#: sends them within microseconds of the images; a frame period is 33 ms), then goes on without.
+IMU_WAIT_S = 0.03
+#: ... "reach": the newest sample within this of the frame's stamp (two periods of a 200 Hz IMU
+#: plus stamp jitter).
+IMU_REACH_NS = 10_000_000
+#: ... and only while the IMU is flowing: none for this long and frames no longer wait.
+IMU_STALE_S = 0.5
 
 
 class OdometryNode:
@@ -63,6 +72,8 @@ class OdometryNode:
         self.heartbeat = Heartbeat(bus, SERVICE, self._counters)
         self._thread: threading.Thread | None = None
         self._imu_pending: list[tuple[int, Any, Any]] = []
+        self._imu_newest_ns: int | None = None  # the newest IMU sample received
+        self._imu_rx_t: float | None = None  # when the last batch was taken in (monotonic)
 
     # -- wiring -----------------------------------------------------------------------------
     def start(self, threaded: bool = True) -> "OdometryNode":
@@ -133,6 +144,14 @@ class OdometryNode:
                 self.counters["errors"] += 1
                 log.exception("odometry: frame processing failed")
 
+    def _take_imu(self, batches: list[ImuBatch]) -> None:
+        for batch in batches:
+            self._imu_pending.extend(zip(batch.stamps_ns, batch.accel_mps2, batch.gyro_radps))
+            if batch.stamps_ns:
+                # the latest batch's, not the largest ever: a replay that loops starts again low
+                self._imu_newest_ns = max(batch.stamps_ns)
+                self._imu_rx_t = time.monotonic()
+
     def run_once(self, timeout_s: float = 0.0) -> Odometry | None:
         pair = self.frames.take(timeout_s)
         if pair is None:
@@ -140,8 +159,18 @@ class OdometryNode:
         color_msg, depth_msg = pair
         self.last_frame_t = time.monotonic()
         stamp = color_msg.header.stamp_ns
-        for batch in self.imu.drain():
-            self._imu_pending.extend(zip(batch.stamps_ns, batch.accel_mps2, batch.gyro_radps))
+        self._take_imu(self.imu.drain())
+        if self._imu_rx_t is not None and time.monotonic() - self._imu_rx_t < IMU_STALE_S:
+            deadline = time.monotonic() + IMU_WAIT_S
+            while self._imu_newest_ns is not None and self._imu_newest_ns < stamp - IMU_REACH_NS:
+                left = deadline - time.monotonic()
+                batch = self.imu.get(left) if left > 0 else None
+                if batch is None:
+                    # the gyro's rotation of this step is short; the samples come with the next
+                    # frame (none is lost) and the gyro gate does not judge this step (fusion.py)
+                    self.counters["imu_late"] += 1
+                    break
+                self._take_imu([batch, *self.imu.drain()])
         self._imu_pending.sort(key=lambda s: s[0])
         now = [s for s in self._imu_pending if s[0] <= stamp]
         self._imu_pending = [s for s in self._imu_pending if s[0] > stamp]

@@ -152,6 +152,21 @@ def test_corrupt_frames_and_read_errors_are_dropped_counted_reported():
     front = [s for s in wire.msgs("camera/state") if s.camera == "front"]
     assert front[-1].frames_dropped == 3 and front[-1].last_error
     assert "expected 64x48" in " ".join(s.last_error for s in front)
+    # the corrupt frame's IMU samples are not lost with its image
+    assert [m.header.seq for m in wire.msgs("front/imu")] == [0, 1, 3]
+
+
+def test_the_imu_batch_goes_out_before_the_images_it_ends_at():
+    # a subscriber woken by a frame's images finds the samples up to that frame already there
+    # (odometry pairs the gyro's rotation with the frame's interval)
+    svc, bus, wire, _ = make_service()
+    svc.start()
+    assert run(svc, [frame(0), frame(1)]) == "end"
+    order = [(k.rsplit("/", 1)[-1], decode_for_key(k, p).header.seq) for _, k, p in wire.net.log
+             if k.endswith(("front/imu", "front/color", "front/depth"))]
+    for seq in (0, 1):
+        mine = [name for name, s in order if s == seq]
+        assert mine[0] == "imu" and set(mine) == {"imu", "color", "depth"}, order
 
 
 def test_missing_imu_is_said_once_and_frames_go_on(caplog):

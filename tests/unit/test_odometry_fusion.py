@@ -152,3 +152,32 @@ def test_a_moving_body_seen_on_a_wall_frame_still_holds_the_fit_off():
         est = odo.process(c, d, k * FRAME_NS, _imu(k))
         assert est.method == "none" and not est.valid and "moving body" in est.reason, est.reason
     assert not fit_calls
+
+
+def test_a_late_gyro_batch_does_not_make_good_steps_look_like_a_moving_body():
+    # over the bus a frame's IMU batch can arrive after its images: the step then gets a short
+    # gyro rotation and the next step a long one. Turning 1 deg per frame, a gate judging by those
+    # refuses good steps (the replay tests walked short); a batch that does not span its frame's
+    # interval must not judge (fusion.GYRO_SPAN_SLACK_NS), and the rotation is not lost
+    from services.odometry import pose as se3
+    from services.odometry.synth import Scene, room
+
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=3), intr)
+    rate = math.radians(30.0)  # 1 deg per frame
+    odo = Odometer(intr, OdometryConfig(gyro_gate=True), "auto")
+    late = {2, 3, 5}
+    held = []
+    for k in range(8):
+        c, d = scene.render(se3.make(se3.exp_so3([0.0, rate * k * FRAME_NS * 1e-9, 0.0]), [0.0, 0.0, 0.0]))
+        batch = held + ([] if k in late else _imu(k, gyro=(0.0, rate, 0.0)))
+        held = _imu(k, gyro=(0.0, rate, 0.0)) if k in late else []
+        est = odo.process(c, d, k * FRAME_NS, batch)
+        if k == 0:
+            R0 = est.T_w_c[:3, :3]
+            continue
+        assert est.valid and est.method == "flow", (k, est.reason)
+    # frames 2 and 5 have no gyro at all; 3 has frame 2's samples, 4 and 6 two frames' worth
+    assert odo.gyro_gaps == 3
+    yaw_deg = math.degrees(se3.log_so3(R0.T @ est.T_w_c[:3, :3])[1])
+    assert abs(yaw_deg - 7.0) < 0.2

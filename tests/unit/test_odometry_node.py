@@ -106,3 +106,40 @@ def test_node_reports_darkness_as_invalid_without_motion(frames):
     assert "dark" in poses[-1].reason
     assert np.linalg.norm(poses[-1].position_m) == 0.0 and poses[-1].distance_m == 0.0
     node.close()
+
+
+def test_node_waits_briefly_for_the_imu_batch_that_ends_at_a_frame(frames):
+    # the IMU travels on its own key: a batch can arrive just after its frame's images. The node
+    # waits for it (node.IMU_WAIT_S) so the gyro's rotation is this step's; a batch that does not
+    # come is counted and the frame goes on without it
+    import threading
+
+    from services.odometry.node import IMU_WAIT_S
+
+    assert IMU_WAIT_S > 0.01  # the batch below comes 10 ms after its images
+
+    intr, imgs = frames
+    net = FakeNetwork()
+    cam = FakeBus("wg0", net)
+    node = OdometryNode(FakeBus("wg0", net), OdometryConfig()).start(threaded=False)
+    cam.publish("camera/front/info", _info(intr))
+    c, d = imgs[0]
+    _publish_frame(cam, intr, 0, c, d)
+    assert node.run_once() is not None
+    c, d = imgs[1]
+    _publish_frame(cam, intr, 1, c, d, imu=False)
+    stamp1 = T0_NS + FRAME_NS
+    stamps = [stamp1 - FRAME_NS + i * FRAME_NS // 6 for i in range(1, 7)]
+    late = threading.Timer(0.01, lambda: cam.publish(
+        "camera/front/imu", ImuBatch(Header(1, stamp1, "camera_front"), stamps, [[0.0, -G, 0.0]] * 6,
+                                     [[0.0, 0.0, 0.0]] * 6)))
+    late.start()
+    assert node.run_once() is not None
+    late.join()
+    assert node.odo.gyro_last_ns == stamp1  # this frame's own samples were in its step
+    assert node.counters["imu_late"] == 0
+    c, d = imgs[2]
+    _publish_frame(cam, intr, 2, c, d, imu=False)  # this one's never comes
+    assert node.run_once() is not None
+    assert node.counters["imu_late"] == 1
+    node.close()
