@@ -62,8 +62,9 @@ class OdometryConfig:
     #: A flow step that turns far off the gyro (flow.py, GYRO_GATE_DEG) is a lock on a moving
     #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
     #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S). Off:
-    #: slow corridor 101 17.4 -> 1.4 % drift (with carry_points), but slow corridor 10 0.75 ->
-    #: 2.63 %, and the replay tests over a loaded bus walked 8-23 % short with it on.
+    #: slow corridor 101 (a person overtaking) 17.4 -> 0.45 % drift, but on 15 fresh slow walks
+    #: worse on 4, better on none (corridor 10 0.75 -> 1.49 %). (The replay tests that walked
+    #: short with it were a gyro batch arriving after its frame: mended, services/odometry/README.md.)
     gyro_gate: bool = False
     #: Sigma (px) of a Gaussian that smooths the image flow tracks (flow.prefilter; 0 = off).
     #: Optical flow on an under-sampled (aliased) image is biased toward whole-pixel motion

@@ -68,6 +68,16 @@ WEAK_FLOW_MIN_CONFIDENCE = 0.1
 #: gate's 0.3 deg. A batch that arrived late (its samples then come with the next frame) would
 #: otherwise make good steps look like a body moving past (the replay tests walked short).
 GYRO_SPAN_SLACK_NS = 8_000_000
+#: A step nothing could measure (a body filling the view, darkness, a rejected step) while the
+#: IMU says the wearer walks: the position goes on at the velocity of the last measured steps (a
+#: walker does not stop dead within a frame) for at most this long after the last measured step,
+#: then holds. 1 s is how long a body passing close by stays in view (MOVING_BODY_HOLD_S); a
+#: walker who does stop in that second is over-counted by less than a stride.
+DEAD_RECKON_MAX_S = 1.0
+#: ... the velocity of the measured positions over the last half second: one step of a walk at
+#: ~2 steps/s, so the head's surge within a step averages out; at least this much of it.
+RECENT_VELOCITY_S = 0.5
+RECENT_VELOCITY_MIN_S = 0.2
 
 
 @dataclass
@@ -136,6 +146,8 @@ class Odometer:
         self.gyro_last_ns: int | None = None  # the newest gyro sample integrated so far
         self._gyro_spans = False  # this step's gyro batch spans its frame interval
         self.gyro_gaps = 0  # steps whose gyro samples did not span the frame interval
+        self.measured: deque = deque()  # (stamp_ns, world position) of the recent measured steps
+        self.dead_reckoned = 0  # steps moved at the recent velocity (nothing measured them)
         self.frames = 0
         self.invalid = 0
 
@@ -184,7 +196,8 @@ class Odometer:
         if step is not None and not first:
             # paper V-D / VI-C: a body-speed gate on the fused step. A step faster than a walker
             # can move (a dynamic body that fooled the method, a bad match after dropped frames)
-            # is rejected: the gyro keeps the rotation, the position holds, the message says so.
+            # is rejected: the gyro keeps the rotation, the position goes on at the recent
+            # velocity (or holds: _recent_velocity), the message says so.
             speed_mps = float(np.linalg.norm(step[:3, 3])) / dt_s
             if speed_mps > cfg.max_walk_speed_mps:
                 reason = f"step rejected: implausible speed {speed_mps:.1f} m/s ({method}: {reason})"
@@ -193,16 +206,24 @@ class Odometer:
         if self.is_standing and step is not None and np.linalg.norm(step[:3, 3]) < STILL_STEP_M:
             step = step.copy()
             step[:3, 3] = 0.0
+        v_w = None
         if step is None:
             R_hold = R_gyro_corr if R_gyro_corr is not None else R_gyro
             step = se3.make(R_hold if R_hold is not None else np.eye(3), np.zeros(3))
+            if not first:
+                v_w = self._recent_velocity(stamp_ns)
+                reason += "; position held" if v_w is None else \
+                    f"; moving on at the last measured {float(np.linalg.norm(v_w)):.1f} m/s"
         T = self.T_w_c @ step
+        if v_w is not None:
+            T[:3, 3] = T[:3, 3] + v_w * dt_s
+            self.dead_reckoned += 1
         accel = [s[1] for s in imu if s[1] is not None]
         if accel and cfg.gravity_correct_s > 0:
             # keep the world level; the position is rotated about the current point (history stays)
             Rc = self.gravity.update(T[:3, :3], T[:3, 3] if ok else None, accel, dt_s)
             T[:3, :3] = Rc @ T[:3, :3]
-        step_m = float(np.linalg.norm(step[:3, 3]))
+        step_m = float(np.linalg.norm(step[:3, 3])) if v_w is None else float(np.linalg.norm(v_w)) * dt_s
         if cfg.wall_heading and self.method == "auto" and not first and att is not None:
             # the heading held to the walls in view (walls.py): turned about the vertical through
             # the current position, so the path so far stays and the steps from now on turn.
@@ -218,6 +239,10 @@ class Odometer:
         u, _, vt = np.linalg.svd(T[:3, :3])
         T[:3, :3] = u @ vt
         self.T_w_c = T
+        if ok:
+            self.measured.append((stamp_ns, T[:3, 3].copy()))
+            while stamp_ns - self.measured[0][0] > RECENT_VELOCITY_S * 1e9:
+                self.measured.popleft()
         distance = self.meter.update(T[:3, 3])
         self.speed_hist.append(step_m / dt_s)
         self.prev_stamp_ns = stamp_ns
@@ -229,6 +254,17 @@ class Odometer:
         return Estimate(stamp_ns, T.copy(), distance, se3.heading_deg(T[:3, :3]), method, reason,
                         float(np.clip(conf, 0.0, 1.0)), bool(ok), step_m,
                         float(np.median(self.speed_hist)) if not first else None, ms, mask)
+
+    def _recent_velocity(self, stamp_ns: int) -> np.ndarray | None:
+        """World velocity (m/s) of the last measured steps, for a step nothing measured; None
+        (hold) while the IMU says the wearer stands, too long after the last measured step, or
+        with too short a history."""
+        if self.is_standing or len(self.measured) < 2:
+            return None
+        (t0, p0), (t1, p1) = self.measured[0], self.measured[-1]
+        if (stamp_ns - t1) * 1e-9 > DEAD_RECKON_MAX_S or (t1 - t0) * 1e-9 < RECENT_VELOCITY_MIN_S:
+            return None
+        return (p1 - p0) / ((t1 - t0) * 1e-9)
 
     def _gyro_spans_step(self, gyro_ns: list[int], stamp_ns: int) -> bool:
         """Whether this batch's gyro rotation (from the newest sample integrated before it to its
@@ -314,6 +350,7 @@ class Odometer:
 
     def summary(self) -> dict:
         return {"frames": self.frames, "invalid": self.invalid, "methods_chosen": dict(self.chosen),
+                "dead_reckoned": self.dead_reckoned, "gyro_gaps": self.gyro_gaps,
                 "wall_heading": {"frames_held": self.walls.corrected_frames, "landmarks": len(self.walls.landmarks)}}
 
 

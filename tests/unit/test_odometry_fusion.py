@@ -181,3 +181,34 @@ def test_a_late_gyro_batch_does_not_make_good_steps_look_like_a_moving_body():
     assert odo.gyro_gaps == 3
     yaw_deg = math.degrees(se3.log_so3(R0.T @ est.T_w_c[:3, :3])[1])
     assert abs(yaw_deg - 7.0) < 0.2
+
+
+def test_a_walk_nothing_can_measure_for_a_moment_goes_on_at_the_recent_speed_then_holds():
+    # walking at 1.2 m/s, then the view goes dark (or a body fills it): the walker does not stop
+    # dead, so for up to fusion.DEAD_RECKON_MAX_S the position goes on at the measured velocity
+    # (the message is invalid and says so); after that it holds
+    from services.odometry import pose as se3
+    from services.odometry.fusion import DEAD_RECKON_MAX_S
+    from services.odometry.synth import Scene, room
+
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=5, front_m=30.0), intr)
+    odo = Odometer(intr, OdometryConfig(), "auto")
+    step_m = 0.04
+    dark, nodepth = np.zeros((240, 320, 3), np.uint8), np.zeros((240, 320), np.float32)
+    walked = 15
+    for k in range(70):
+        bounce = (0.0, -G + 1.5 * math.sin(2 * math.pi * 2.0 * k / 30), 0.0)  # the IMU says walking
+        if k < walked:
+            c, d = scene.render(se3.make(np.eye(3), [0.0, 0.0, step_m * k]))
+        else:
+            c, d = dark, nodepth
+        est = odo.process(c, d, k * FRAME_NS, _imu(k, accel=bounce))
+        if k == walked + 9:  # 0.3 s in the dark
+            assert not est.valid and "moving on at the last measured 1.2 m/s" in est.reason, est.reason
+            assert abs(est.T_w_c[2, 3] - step_m * k) < 0.03
+    assert "position held" in est.reason
+    last_measured_k = walked - 1
+    held_k = last_measured_k + int(DEAD_RECKON_MAX_S * 30)
+    assert abs(est.T_w_c[2, 3] - step_m * held_k) < 0.06
+    assert odo.dead_reckoned == held_k - last_measured_k
