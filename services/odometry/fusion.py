@@ -7,9 +7,10 @@ Per frame, ``auto``:
    count and share) clears ``flow_min_confidence``: it is the only full 6-DoF estimate;
 3. otherwise method 1 (X-shape) when a smooth static wall is in range, with the gyro's rotation;
 4. otherwise method 3 (whole-frame fit), run only then (it costs more), with the gyro's roll;
-5. otherwise nothing is trusted: the rotation still comes from the gyro, the position does not move
-   and the pose is published with ``valid = false`` and the reason (dark, blank wall too close,
-   everything moving...).
+5. otherwise nothing is trusted: the rotation still comes from the gyro, the position moves on at
+   the recent measured velocity while the IMU says the wearer walks (at most
+   ``DEAD_RECKON_MAX_S``), else holds, and the pose is published with ``valid = false`` and the
+   reason (dark, blank wall too close, everything moving...).
 
 With ``[odometry].gyro_fusion`` (off by default: measured no better, see the README),
 ``gyrofusion.GyroBiasFusion`` learns the gyro's bias while walking from the visual rotation (a
