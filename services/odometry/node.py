@@ -52,6 +52,10 @@ IMU_WAIT_S = 0.03
 IMU_REACH_NS = 10_000_000
 #: ... and only while the IMU is flowing: none for this long and frames no longer wait.
 IMU_STALE_S = 0.5
+#: ... and not for a source whose batches never reach their frames (an IMU clock behind the
+#: frames'): after this many frames in a row waited in vain, frames stop waiting until one's
+#: samples reach it again (each wait would cost most of a frame period).
+IMU_LATE_RUN_MAX = 3
 
 
 class OdometryNode:
@@ -74,6 +78,7 @@ class OdometryNode:
         self._imu_pending: list[tuple[int, Any, Any]] = []
         self._imu_newest_ns: int | None = None  # the newest IMU sample received
         self._imu_rx_t: float | None = None  # when the last batch was taken in (monotonic)
+        self._imu_late_run = 0  # frames in a row whose samples did not come in time
 
     # -- wiring -----------------------------------------------------------------------------
     def start(self, threaded: bool = True) -> "OdometryNode":
@@ -160,17 +165,23 @@ class OdometryNode:
         self.last_frame_t = time.monotonic()
         stamp = color_msg.header.stamp_ns
         self._take_imu(self.imu.drain())
-        if self._imu_rx_t is not None and time.monotonic() - self._imu_rx_t < IMU_STALE_S:
+        if self._imu_newest_ns is not None and self._imu_newest_ns >= stamp - IMU_REACH_NS:
+            self._imu_late_run = 0
+        elif self._imu_rx_t is not None and time.monotonic() - self._imu_rx_t < IMU_STALE_S:
             deadline = time.monotonic() + IMU_WAIT_S
-            while self._imu_newest_ns is not None and self._imu_newest_ns < stamp - IMU_REACH_NS:
+            while self._imu_late_run < IMU_LATE_RUN_MAX and self._imu_newest_ns < stamp - IMU_REACH_NS:
                 left = deadline - time.monotonic()
                 batch = self.imu.get(left) if left > 0 else None
                 if batch is None:
                     # the gyro's rotation of this step is short; the samples come with the next
                     # frame (none is lost) and the gyro gate does not judge this step (fusion.py)
                     self.counters["imu_late"] += 1
+                    self._imu_late_run += 1
                     break
                 self._take_imu([batch, *self.imu.drain()])
+            else:
+                if self._imu_newest_ns >= stamp - IMU_REACH_NS:
+                    self._imu_late_run = 0
         self._imu_pending.sort(key=lambda s: s[0])
         now = [s for s in self._imu_pending if s[0] <= stamp]
         self._imu_pending = [s for s in self._imu_pending if s[0] > stamp]

@@ -143,3 +143,41 @@ def test_node_waits_briefly_for_the_imu_batch_that_ends_at_a_frame(frames):
     assert node.run_once() is not None
     assert node.counters["imu_late"] == 1
     node.close()
+
+
+def test_node_stops_waiting_for_an_imu_that_never_reaches_its_frames(frames):
+    # a source whose IMU batches end well before their frames (an IMU clock behind the frames'):
+    # waiting would cost most of a frame period every time, so after a few vain waits the node
+    # stops waiting, and starts again when a batch reaches its frame
+    import time
+
+    from services.odometry.node import IMU_LATE_RUN_MAX, IMU_WAIT_S
+
+    intr, imgs = frames
+    net = FakeNetwork()
+    cam = FakeBus("wg0", net)
+    node = OdometryNode(FakeBus("wg0", net), OdometryConfig()).start(threaded=False)
+    cam.publish("camera/front/info", _info(intr))
+    behind_ns = 20_000_000
+    spent = []
+    for k in range(IMU_LATE_RUN_MAX + 3):
+        c, d = imgs[k % len(imgs)]
+        stamp = T0_NS + k * FRAME_NS
+        stamps = [stamp - behind_ns - FRAME_NS + i * FRAME_NS // 6 for i in range(1, 7)]
+        cam.publish("camera/front/imu", ImuBatch(Header(k, stamp, "camera_front"), stamps, [[0.0, -G, 0.0]] * 6,
+                                                 [[0.0, 0.0, 0.0]] * 6))
+        depth = np.round(d / DEPTH_UNITS_M).astype(np.uint16)
+        cam.publish("camera/front/depth", depth_msg(Header(k, stamp, "camera_front"), depth, DEPTH_UNITS_M))
+        cam.publish("camera/front/color", color_msg(Header(k, stamp, "camera_front"), c))
+        t0 = time.monotonic()
+        assert node.run_once() is not None
+        spent.append(time.monotonic() - t0)
+    assert node.counters["imu_late"] == IMU_LATE_RUN_MAX
+    assert all(s >= IMU_WAIT_S for s in spent[:IMU_LATE_RUN_MAX])
+    assert node._imu_late_run == IMU_LATE_RUN_MAX  # and the later frames did not wait
+    # a batch that reaches its frame again: waiting resumes for the next late one
+    k = IMU_LATE_RUN_MAX + 3
+    _publish_frame(cam, intr, k, *imgs[0])
+    assert node.run_once() is not None
+    assert node._imu_late_run == 0
+    node.close()
