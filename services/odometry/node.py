@@ -7,7 +7,8 @@ processed frame, ``odometry/dynamic_mask`` (MaskImage, every ``mask_every_n`` fr
 Threads: Zenoh callbacks only pair colour and depth by ``header.seq`` and hand the pair to a
 one-slot mailbox (a slow frame makes the next one skip, never a backlog); IMU batches go to a FIFO
 that is drained completely, so the gyro integration never loses a sample even when frames are
-skipped. The worker thread does the odometry.
+skipped; a frame whose samples have not reached its stamp yet waits briefly for them
+(``IMU_WAIT_S``: the batch travels on its own key). The worker thread does the odometry.
 """
 
 from __future__ import annotations
