@@ -158,8 +158,8 @@ class Odometer:
         cfg = self.cfg
         imu = list(imu)
         R_gyro: np.ndarray | None = None
-        has_gyro = any(s[2] is not None for s in imu)
         gyro_ns = [int(s[0]) for s in imu if s[2] is not None]
+        has_gyro = bool(gyro_ns)
         spans = self._gyro_spans_step(gyro_ns, stamp_ns)
         if gyro_ns:
             self.gyro_last_ns = max(gyro_ns) if self.gyro_last_ns is None else max(self.gyro_last_ns, max(gyro_ns))

@@ -28,12 +28,17 @@ def frames():
     return intr, out
 
 
-def _publish_frame(bus, intr, k, color, depth_m, imu=True):
+def _imu_batch(k, behind_ns=0):
+    """Frame k's IMU batch: six still samples over its interval, ending ``behind_ns`` before it."""
+    stamp = T0_NS + k * FRAME_NS
+    stamps = [stamp - behind_ns - FRAME_NS + i * FRAME_NS // 6 for i in range(1, 7)]
+    return ImuBatch(Header(k, stamp, "camera_front"), stamps, [[0.0, -G, 0.0]] * 6, [[0.0, 0.0, 0.0]] * 6)
+
+
+def _publish_frame(bus, intr, k, color, depth_m, imu=True, imu_behind_ns=0):
     stamp = T0_NS + k * FRAME_NS
     if imu:
-        stamps = [stamp - FRAME_NS + i * FRAME_NS // 6 for i in range(1, 7)]
-        bus.publish("camera/front/imu", ImuBatch(Header(k, stamp, "camera_front"), stamps,
-                                                 [[0.0, -G, 0.0]] * 6, [[0.0, 0.0, 0.0]] * 6))
+        bus.publish("camera/front/imu", _imu_batch(k, imu_behind_ns))
     depth = np.round(depth_m / DEPTH_UNITS_M).astype(np.uint16)
     bus.publish("camera/front/depth", depth_msg(Header(k, stamp, "camera_front"), depth, DEPTH_UNITS_M))
     bus.publish("camera/front/color", color_msg(Header(k, stamp, "camera_front"), color))
@@ -129,10 +134,7 @@ def test_node_waits_briefly_for_the_imu_batch_that_ends_at_a_frame(frames):
     c, d = imgs[1]
     _publish_frame(cam, intr, 1, c, d, imu=False)
     stamp1 = T0_NS + FRAME_NS
-    stamps = [stamp1 - FRAME_NS + i * FRAME_NS // 6 for i in range(1, 7)]
-    late = threading.Timer(0.01, lambda: cam.publish(
-        "camera/front/imu", ImuBatch(Header(1, stamp1, "camera_front"), stamps, [[0.0, -G, 0.0]] * 6,
-                                     [[0.0, 0.0, 0.0]] * 6)))
+    late = threading.Timer(0.01, lambda: cam.publish("camera/front/imu", _imu_batch(1)))
     late.start()
     assert node.run_once() is not None
     late.join()
@@ -161,14 +163,7 @@ def test_node_stops_waiting_for_an_imu_that_never_reaches_its_frames(frames):
     behind_ns = 20_000_000
     spent = []
     for k in range(IMU_LATE_RUN_MAX + 3):
-        c, d = imgs[k % len(imgs)]
-        stamp = T0_NS + k * FRAME_NS
-        stamps = [stamp - behind_ns - FRAME_NS + i * FRAME_NS // 6 for i in range(1, 7)]
-        cam.publish("camera/front/imu", ImuBatch(Header(k, stamp, "camera_front"), stamps, [[0.0, -G, 0.0]] * 6,
-                                                 [[0.0, 0.0, 0.0]] * 6))
-        depth = np.round(d / DEPTH_UNITS_M).astype(np.uint16)
-        cam.publish("camera/front/depth", depth_msg(Header(k, stamp, "camera_front"), depth, DEPTH_UNITS_M))
-        cam.publish("camera/front/color", color_msg(Header(k, stamp, "camera_front"), c))
+        _publish_frame(cam, intr, k, *imgs[k % len(imgs)], imu_behind_ns=behind_ns)
         t0 = time.monotonic()
         assert node.run_once() is not None
         spent.append(time.monotonic() - t0)
