@@ -316,7 +316,6 @@ class FlowOdometry:
         self.R_kf_prev_gyro = np.eye(3)
         self.resets = 0
         self.keyframes = 0
-        self._gyro_judges = True
 
     # -- features -------------------------------------------------------------------------
     def _detect(self, gray: np.ndarray, depth: np.ndarray, existing: np.ndarray) -> np.ndarray:
@@ -390,7 +389,7 @@ class FlowOdometry:
              gyro_judges: bool = True) -> FlowResult:
         """One frame. ``gyro_judges``: the gyro's rotation spans this frame's interval, so the
         gyro gate may judge the step by it (a late or short batch still guides the tracking)."""
-        self._gyro_judges = gyro_judges
+        R_gate = R_prev_cur_gyro if gyro_judges else None  # what the gyro gate judges by
         raw = to_gray(color_or_gray)
         cfg = self.cfg
         gray = prefilter(raw, cfg.track_prefilter_sigma_px)
@@ -411,12 +410,12 @@ class FlowOdometry:
         if self.mode == "paper":
             res = self._paper_step(tracked, good, R_prev_cur_gyro, dt_s)
         else:
-            res = self._pnp_step(tracked, good, depth_m, dt_s, R_prev_cur_gyro)
+            res = self._pnp_step(tracked, good, depth_m, dt_s, R_gate)
             if not res.ok or res.confidence < cfg.flow_min_confidence:
                 # weak or lost track (a wide baseline, a fast turn): try descriptors, keep the better
                 fallback = self._orb_step(gray, raw, depth_m, dt_s)
                 if fallback is not None:
-                    off_deg = self._gyro_disagrees_deg(fallback.T_prev_cur, R_prev_cur_gyro)
+                    off_deg = self._gyro_disagrees_deg(fallback.T_prev_cur, R_gate)
                     if off_deg is not None:
                         fallback = None if res.ok else FlowResult(
                             False, None, 0.0, fallback.inliers, fallback.tracked,
@@ -462,7 +461,7 @@ class FlowOdometry:
     def _gyro_disagrees_deg(self, T_prev_cur: np.ndarray, R_prev_cur_gyro: np.ndarray | None) -> float | None:
         """How far (deg) a step's rotation is from the gyro's beyond the gate; None where it agrees
         (or with no gyro, or the gate off)."""
-        if R_prev_cur_gyro is None or not self.cfg.gyro_gate or not self._gyro_judges:
+        if R_prev_cur_gyro is None or not self.cfg.gyro_gate:
             return None
         off_deg = math.degrees(float(np.linalg.norm(se3.log_so3(T_prev_cur[:3, :3].T @ R_prev_cur_gyro))))
         gyro_deg = math.degrees(float(np.linalg.norm(se3.log_so3(R_prev_cur_gyro))))
@@ -473,7 +472,9 @@ class FlowOdometry:
             return 0.0
         return float(min(1.0, inliers / FULL_CONFIDENCE_INLIERS) * math.sqrt(inliers / total))
 
-    def _pnp_step(self, tracked, good, depth_m, dt_s, R_prev_cur_gyro) -> FlowResult:
+    def _pnp_step(self, tracked, good, depth_m, dt_s, R_gate) -> FlowResult:
+        """PnP against the keyframe; ``R_gate``: the gyro's rotation the gate judges the step by
+        (None: not judged)."""
         cfg = self.cfg
         n_good = int(good.sum())
         if n_good < cfg.min_inliers:
@@ -483,7 +484,7 @@ class FlowOdometry:
         T_cur_kf, inl = pnp_ransac(P, p, self.intr, cfg.ransac_reproj_px, T_guess)
         if T_cur_kf is None or inl.sum() < cfg.min_inliers:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "PnP found no consistent motion")
-        off_deg = self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T_cur_kf), R_prev_cur_gyro)
+        off_deg = self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T_cur_kf), R_gate)
         if off_deg is not None:
             # the points that agree most turn off the gyro: they are on a body moving past (it
             # fills the view when the walker is slow). The second consensus among the rest is
@@ -491,7 +492,7 @@ class FlowOdometry:
             rest = np.flatnonzero(~inl)
             T2, inl2 = pnp_ransac(P[rest], p[rest], self.intr, cfg.ransac_reproj_px)
             if T2 is None or inl2.sum() < cfg.min_inliers or \
-                    self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T2), R_prev_cur_gyro) is not None:
+                    self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T2), R_gate) is not None:
                 return FlowResult(False, None, 0.0, int(inl.sum()), n_good,
                                   f"the tracked points turn {off_deg:.1f} deg off the gyro (a moving body)",
                                   moving_body=True)

@@ -44,6 +44,16 @@ def _publish_frame(bus, intr, k, color, depth_m, imu=True, imu_behind_ns=0):
     bus.publish("camera/front/color", color_msg(Header(k, stamp, "camera_front"), color))
 
 
+def _node_and_camera(intr, info=True):
+    """A node on a FakeBus and the camera's bus beside it (with its camera info sent)."""
+    net = FakeNetwork()
+    cam = FakeBus("wg0", net)
+    node = OdometryNode(FakeBus("wg0", net), OdometryConfig()).start(threaded=False)
+    if info:
+        cam.publish("camera/front/info", _info(intr))
+    return node, cam
+
+
 def _info(intr):
     return CameraInfo(Header(0, T0_NS, "camera_front"), "front", intr.width, intr.height, intr.fx_px, intr.fy_px,
                       intr.cx_px, intr.cy_px, depth_units_m=DEPTH_UNITS_M)
@@ -75,9 +85,7 @@ def test_node_publishes_poses_and_mask(frames):
 
 def test_node_survives_bad_frames_and_missing_info(frames):
     intr, imgs = frames
-    net = FakeNetwork()
-    cam = FakeBus("wg0", net)
-    node = OdometryNode(FakeBus("wg0", net), OdometryConfig()).start(threaded=False)
+    node, cam = _node_and_camera(intr, info=False)
     c, d = imgs[0]
     _publish_frame(cam, intr, 0, c, d)
     assert node.run_once() is None  # no camera info yet: counted, not processed
@@ -124,10 +132,7 @@ def test_node_waits_briefly_for_the_imu_batch_that_ends_at_a_frame(frames):
     assert IMU_WAIT_S > 0.01  # the batch below comes 10 ms after its images
 
     intr, imgs = frames
-    net = FakeNetwork()
-    cam = FakeBus("wg0", net)
-    node = OdometryNode(FakeBus("wg0", net), OdometryConfig()).start(threaded=False)
-    cam.publish("camera/front/info", _info(intr))
+    node, cam = _node_and_camera(intr)
     c, d = imgs[0]
     _publish_frame(cam, intr, 0, c, d)
     assert node.run_once() is not None
@@ -156,10 +161,7 @@ def test_node_stops_waiting_for_an_imu_that_never_reaches_its_frames(frames):
     from services.odometry.node import IMU_LATE_RUN_MAX, IMU_WAIT_S
 
     intr, imgs = frames
-    net = FakeNetwork()
-    cam = FakeBus("wg0", net)
-    node = OdometryNode(FakeBus("wg0", net), OdometryConfig()).start(threaded=False)
-    cam.publish("camera/front/info", _info(intr))
+    node, cam = _node_and_camera(intr)
     behind_ns = 20_000_000
     spent = []
     for k in range(IMU_LATE_RUN_MAX + 3):
