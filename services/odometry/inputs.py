@@ -221,51 +221,55 @@ class McapRecording:
 
 
 class RealSenseBag:
-    """A RealSense SDK .bag (rosbag v1) through pyrealsense2 playback, depth aligned to colour."""
+    """A RealSense SDK recording (``.bag`` rosbag1, ``.db3`` rosbag2), depth aligned to colour.
+
+    Read through the capture's :class:`~services.capture.sources.bag.BagSource` (sensors read
+    directly, as fast as read): the pipeline's playback drops frame 0, carries one motion sample
+    per frameset, and under load its first ``try_wait_for_frames`` can time out before playback
+    has started, which read as an empty bag (seen once in CI; shared notes/dependencies.md).
+    """
 
     def __init__(self, path: str | Path):
+        from services.capture.sources.bag import BagSource
+        from services.capture.sources.base import FrameError
+        from wayguide.errors import DeviceError
+
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError(f"bag: expected an existing .bag file, got {str(self.path)!r}")
-        try:
-            import pyrealsense2 as rs
-        except ImportError as exc:
-            raise InputError(f"bag {self.path}: pyrealsense2 is not usable here ({exc})") from None
-        self.rs = rs
         self.groundtruth: list[tuple[float, np.ndarray]] = []
-        self._frames = list(self._read())
+        self.frame_errors = 0
+        src = BagSource(self.path, realtime=False)
+        try:
+            src.open()
+        except DeviceError as exc:
+            raise InputError(f"bag {self.path}: {exc}") from None
+        self._frames: list[Frame] = []
+        try:
+            if not (src.has_color and src.has_depth):
+                raise InputError(f"bag {self.path}: expected colour and depth streams, "
+                                 f"got colour={src.has_color} depth={src.has_depth}")
+            self.intrinsics = src.intrinsics["front"]
+            while True:
+                try:
+                    f = src.read()
+                except FrameError as exc:
+                    self.frame_errors += 1
+                    log.warning("bag %s: frame skipped (%s)", self.path.name, exc)
+                    continue
+                if f is None:
+                    break
+                if f.color_bgr is None or f.depth is None:
+                    self.frame_errors += 1
+                    log.warning("bag %s: frame %d has no %s, skipped", self.path.name, f.seq,
+                                "colour" if f.color_bgr is None else "depth")
+                    continue
+                depth = f.depth.astype(np.float32) * np.float32(f.depth_units_m)
+                self._frames.append(Frame(f.seq, int(f.stamp_ns), f.color_bgr, depth, list(f.imu or [])))
+        finally:
+            src.close()
         if not self._frames:
             raise InputError(f"bag {self.path}: expected colour+depth framesets, found none")
-
-    def _read(self) -> Iterator[Frame]:
-        rs = self.rs
-        pipe, cfg = rs.pipeline(), rs.config()
-        cfg.enable_device_from_file(str(self.path), repeat_playback=False)
-        profile = pipe.start(cfg)
-        playback = profile.get_device().as_playback()
-        playback.set_real_time(False)
-        depth_units_m = profile.get_device().first_depth_sensor().get_depth_scale()
-        align = rs.align(rs.stream.color)
-        seq = 0
-        try:
-            while True:
-                ok, fs = pipe.try_wait_for_frames(1000)
-                if not ok:
-                    break
-                fs = align.process(fs)
-                c, d = fs.get_color_frame(), fs.get_depth_frame()
-                if not c or not d:
-                    continue
-                color = np.asanyarray(c.get_data()).copy()
-                if c.get_profile().format() == rs.format.rgb8:
-                    color = cv2.cvtColor(color, cv2.COLOR_RGB2BGR)
-                intr = c.get_profile().as_video_stream_profile().get_intrinsics()
-                self.intrinsics = Intrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy)
-                depth = np.asanyarray(d.get_data()).astype(np.float32) * np.float32(depth_units_m)
-                yield Frame(seq, int(c.get_timestamp() * 1e6), color, depth)
-                seq += 1
-        finally:
-            pipe.stop()
 
     def frames(self) -> Iterator[Frame]:
         yield from self._frames
@@ -310,6 +314,6 @@ def open_input(spec: str):
         return TumFolder(p)
     if p.suffix == ".mcap":
         return McapRecording(p)
-    if p.suffix == ".bag":
+    if p.suffix in (".bag", ".db3"):
         return RealSenseBag(p)
     raise InputError(f"input: expected a TUM folder, a .mcap, a .bag or sim:<scenario>[:seed[:duration]], got {spec!r}")

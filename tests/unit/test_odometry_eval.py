@@ -85,3 +85,19 @@ def test_realsense_bag_playback():
     frames = list(src.frames())
     assert frames and frames[0].color_bgr.shape == (480, 640, 3)
     assert src.intrinsics.fx_px > 500 and 0.3 < float(np.median(frames[0].depth_m[frames[0].depth_m > 0])) < 10
+
+
+def test_realsense_db3_gives_every_frame_with_its_imu_samples(tmp_path):
+    """The pipeline playback used before dropped frame 0 and kept one motion sample per frameset."""
+    from services.capture.sources.rs_synthetic import SyntheticSpec, write_synthetic_db3
+
+    n = 8
+    db3 = write_synthetic_db3(tmp_path / "walk.db3", SyntheticSpec(frames=n))
+    src = open_input(str(db3))
+    frames = list(src.frames())
+    assert [f.seq for f in frames] == list(range(n))
+    # the synthetic depth is a plane at 1500 + i mm; metres after the units
+    assert abs(float(np.median(frames[3].depth_m[frames[3].depth_m > 0])) - 1.503) < 0.002
+    # 200 Hz IMU against 30 Hz frames: several samples per frame, not one
+    assert sum(len(f.imu) for f in frames[1:]) >= 5 * (n - 1)
+    assert all(s <= f.stamp_ns + 10_000_000 for f in frames for s, _, _ in f.imu)
