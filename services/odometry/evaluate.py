@@ -181,7 +181,7 @@ def _main(argv: list[str] | None = None) -> int:
     from wayguide.logs import setup_logging
 
     p = argparse.ArgumentParser(prog="wayguide eval odometry", description=__doc__.split("\n\n")[0])
-    p.add_argument("input", help="TUM RGB-D folder, .mcap recording, .bag, or sim:<scenario>[:seed[:duration_s]]")
+    p.add_argument("input", help="TUM RGB-D folder, .mcap recording, .bag / .db3, or sim:<scenario>[:seed[:duration_s]]")
     p.add_argument("--method", choices=METHODS, default=None, help="method (default: [odometry].method, auto)")
     p.add_argument("--json", help="write the metrics here")
     p.add_argument("--traj", help="write the estimated trajectory here (TUM format)")

@@ -302,7 +302,7 @@ class SimulatedWalk:
 
 
 def open_input(spec: str):
-    """``folder`` (TUM), ``file.mcap``, ``file.bag`` or ``sim:<scenario>[:seed[:duration_s]]``."""
+    """``folder`` (TUM), ``file.mcap``, ``file.bag`` / ``file.db3`` or ``sim:<scenario>[:seed[:duration_s]]``."""
     if spec.startswith("sim:"):
         parts = spec.split(":")
         scenario = parts[1]
@@ -316,4 +316,4 @@ def open_input(spec: str):
         return McapRecording(p)
     if p.suffix in (".bag", ".db3"):
         return RealSenseBag(p)
-    raise InputError(f"input: expected a TUM folder, a .mcap, a .bag or sim:<scenario>[:seed[:duration]], got {spec!r}")
+    raise InputError(f"input: expected a TUM folder, a .mcap, a .bag / .db3 or sim:<scenario>[:seed[:duration]], got {spec!r}")
