@@ -13,6 +13,7 @@ from services.capture.sources.imu import ImuPairer, MAX_GYRO_WAITING
 REPO = Path(__file__).resolve().parents[2]
 SHARED = Path(os.environ.get("WAYGUIDE_SHARED_DIR", REPO.parent / "shared"))
 BAG = SHARED / "data" / "realsense" / "single_depth_color_640x480.bag"
+PLAYBACK_WAITS = 15
 
 
 def test_align_matches_librealsense_on_the_real_bag():
@@ -23,7 +24,12 @@ def test_align_matches_librealsense_on_the_real_bag():
     cfg.enable_device_from_file(str(BAG), repeat_playback=False)
     pipe.start(cfg)
     try:
-        fs = pipe.wait_for_frames(5000)
+        # a loaded machine can take seconds to start the playback (a CI run timed out at 1 s)
+        for _ in range(PLAYBACK_WAITS):
+            ok, fs = pipe.try_wait_for_frames(2000)
+            if ok:
+                break
+        assert ok, f"no frameset from {BAG} in {PLAYBACK_WAITS * 2} s"
         ref = np.asanyarray(rs.align(rs.stream.color).process(fs).get_depth_frame().get_data()).copy()
         d, c = fs.get_depth_frame(), fs.get_color_frame()
         raw = np.asanyarray(d.get_data()).copy()

@@ -110,3 +110,50 @@ def test_realsense_lost_camera_is_a_device_error_for_the_reopener():
             src.read()
     src.close()
     assert src._pipe is None
+
+
+class _StalledPipe:
+    """A pipeline whose playback gives no frameset for a while: ``status`` says whether it ended."""
+
+    def __init__(self, rs, status):
+        self.rs, self.status, self.waits = rs, status, 0
+
+    def try_wait_for_frames(self, timeout_ms):
+        self.waits += 1
+        return False, None
+
+    def get_active_profile(self):
+        pipe = self
+
+        class _Dev:
+            def as_playback(self):
+                return self
+
+            def current_status(self):
+                return pipe.status
+
+        class _Profile:
+            def get_device(self):
+                return _Dev()
+
+        return _Profile()
+
+
+def test_realsense_playback_slow_to_start_is_waited_for_not_taken_as_the_end(monkeypatch):
+    # a CI run on a loaded machine read an empty recording when the first frameset took over the
+    # timeout: a timeout means the end only once the playback says it stopped
+    import pyrealsense2 as rs
+
+    from services.capture.sources import realsense as mod
+    from wayguide.errors import DeviceError
+
+    monkeypatch.setattr(mod, "FRAME_TIMEOUT_MS", 10)
+    monkeypatch.setattr(mod, "PLAYBACK_STALL_S", 0.05)
+    src = mod.RealSenseSource(playback_file=str(BAG))
+    src.rs = rs
+    src._pipe = _StalledPipe(rs, rs.playback_status.playing)
+    with pytest.raises(DeviceError, match="has not stopped"):
+        src.read()
+    assert src._pipe.waits == 5  # waited 5 x 10 ms before calling it a stall
+    src._pipe = _StalledPipe(rs, rs.playback_status.stopped)
+    assert src.read() is None and src._pipe.waits == 1

@@ -24,6 +24,10 @@ log = logging.getLogger(__name__)
 
 #: A frameset not arriving within this long means the camera is gone (30 Hz: 33 ms per frame).
 FRAME_TIMEOUT_MS = 2000
+#: Playback (``playback_file``): a wait that times out while the playback has not stopped is a
+#: slow machine, not the end of the recording (CI, loaded: the first frameset took over 1 s);
+#: waited for up to this long in all before it is an error.
+PLAYBACK_STALL_S = 30.0
 #: Motion queue: 400 Hz gyro + 250 Hz accel for a second of consumer stall.
 MOTION_QUEUE = 1024
 #: D455 motion rates, preferred first (accel 63/250 Hz, gyro 200/400 Hz).
@@ -136,17 +140,34 @@ class RealSenseSource(Source):
         else:
             self.pairer.add_gyro(stamp_ns, (m.x, m.y, m.z))
 
+    def _playback_stopped(self) -> bool:
+        try:
+            playback = self._pipe.get_active_profile().get_device().as_playback()
+            return playback.current_status() == self.rs.playback_status.stopped
+        except RuntimeError as exc:  # the pipeline has already let the device go: it ended
+            log.debug("realsense: playback status unavailable (%s): taken as ended", exc)
+            return True
+
     def read(self) -> Frame | None:
         if self._pipe is None:
             raise DeviceError("realsense: not open")
-        try:
-            ok, frames = self._pipe.try_wait_for_frames(FRAME_TIMEOUT_MS)
-        except RuntimeError as exc:
-            raise DeviceError(f"realsense: read failed ({exc})") from None
-        if not ok:
-            if self.playback_file:
+        waited_s = 0.0
+        while True:
+            try:
+                ok, frames = self._pipe.try_wait_for_frames(FRAME_TIMEOUT_MS)
+            except RuntimeError as exc:
+                raise DeviceError(f"realsense: read failed ({exc})") from None
+            if ok:
+                break
+            if not self.playback_file:
+                raise DeviceError(f"realsense: no frame for {FRAME_TIMEOUT_MS} ms (disconnected?)")
+            if self._playback_stopped():
                 return None  # end of the recording
-            raise DeviceError(f"realsense: no frame for {FRAME_TIMEOUT_MS} ms (disconnected?)")
+            waited_s += FRAME_TIMEOUT_MS / 1000.0
+            if waited_s >= PLAYBACK_STALL_S or self.stop.is_set():
+                raise DeviceError(f"realsense: playback of {self.playback_file} gave no frame for {waited_s:.0f} s "
+                                  "and has not stopped")
+            log.info("realsense: playback slow to give a frame (%.0f s), still waiting", waited_s)
         if self._motion_queue is not None:
             while True:
                 got, mf = self._motion_queue.try_wait_for_frame(0)
