@@ -262,6 +262,8 @@ def main_record(argv: list[str] | None = None) -> int:
 
         for e in exprs:
             bus.subscribe_raw(e, on_raw)
+        # subscribed: from now on nothing is missed (what starts the publishers may wait for it)
+        bus.declare_alive("record")
         deadline = time.monotonic() + args.duration if args.duration > 0 else None
         try:
             while not stop.wait(0.1):

@@ -34,6 +34,7 @@ def test_record_and_replay_byte_for_byte(spawn_service, bus_client, zenoh_port, 
     bus = bus_client(zenoh_port)
     live = Collector(bus, "camera/front/**")
     rec = spawn_service("record", [str(out), "--topic", "camera/front/**"], zenoh_port)
+    rec.wait_alive(bus)  # subscribed: a recorder slow to start (a loaded machine) would miss frames
     cap = spawn_service("capture", ["--source", "bag", "--file", str(db3), "--no-realtime", "--start-delay", "2"],
                         zenoh_port)  # every frame: real time would skip the late ones on a busy machine
     assert cap.wait_exit(30) == 0, cap.output()
