@@ -191,10 +191,26 @@ def test_expired_requests_are_dropped(voice):
     client.wait_event("ex-cut", "finished")
 
 
+def _settled_counter(client, name: str, timeout_s: float = 10.0) -> int:
+    """A health counter once two heartbeats in a row agree on it (the last heartbeat alone may
+    predate a request the test before sent)."""
+    seen, last = len(client.health), None
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if len(client.health) > seen:
+            seen = len(client.health)
+            value = client.health[-1].counters.get(name, 0)
+            if value == last:
+                return value
+            last = value
+        time.sleep(0.05)
+    raise AssertionError(f"health counter {name} did not settle in {timeout_s} s")
+
+
 def test_flood_of_1000_requests_builds_no_backlog(voice):
     client, *_ = voice
     n = 1000
-    base = client.health[-1].counters.get("sched_submitted", 0)
+    base = _settled_counter(client, "sched_submitted")
     for i in range(n):
         client.request(f"fl-{i}", f"Flood message number {i}.", "normal", key=f"fl:{i}", ttl=2.0)
     # every request the voice process received gets exactly one terminal event
