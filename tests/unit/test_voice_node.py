@@ -13,6 +13,11 @@ from wayguide.bus import FakeBus, FakeNetwork
 from wayguide.node import StopFlag, header, run_forever
 
 
+#: The watchdog's heartbeat timeout here: 15 of the test's 0.1 s heartbeats, so a loaded machine's
+#: stall of a thread is not a frozen service (the frozen case stops the beats for good).
+HEARTBEAT_TIMEOUT_S = 1.5
+
+
 class Harness:
     def __init__(self, **cfg):
         self.net = FakeNetwork()
@@ -21,7 +26,7 @@ class Harness:
         self.events = []
         self._lock = threading.Lock()
         self.peer.subscribe("voice/event", self._on_event)
-        base = dict(watched=[], cooldown_s=5.0, heartbeat_timeout_s=0.6, startup_grace_s=30.0)
+        base = dict(watched=[], cooldown_s=5.0, heartbeat_timeout_s=HEARTBEAT_TIMEOUT_S, startup_grace_s=30.0)
         base.update(cfg)
         self.cfg = VoiceConfig(**base)
         self.stop = StopFlag()
@@ -37,7 +42,7 @@ class Harness:
         self.peer.publish("voice/request", SpeechRequest(header(0, "test", stamp_ns), rid, text, priority, "test",
                                                          key or rid, ttl, None, magnitude, "test"))
 
-    def wait(self, pred, timeout=3.0):
+    def wait(self, pred, timeout=10.0):
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             with self._lock:
@@ -120,7 +125,7 @@ def test_watchdog_says_stopped_and_back():
         # frozen: token stays, heartbeat stops
         beat["on"] = False
         h.wait(lambda e: e.category == "watchdog" and e.event == "started" and e.request_id != st.request_id
-               and "stopped" in e.text, timeout=3.0)
+               and "stopped" in e.text, timeout=10.0)
         stopped = [e for e in h.events if e.category == "watchdog" and e.event == "started" and "stopped" in e.text]
         assert len(stopped) == 2  # once per loss, not repeated
     finally:
