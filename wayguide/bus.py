@@ -59,14 +59,17 @@ SAFETY_QOS = Qos(drop=False, priority="INTERACTIVE_HIGH", express=True)
 DEFAULT_QOS = Qos(drop=False, priority="DATA", express=False)
 
 
-def qos_for_key(key: str) -> Qos:
-    """The QoS of a full key (unknown keys get the default: blocking, never silently lost)."""
+def qos_for_key(key: str, lossless_images: bool = False) -> Qos:
+    """The QoS of a full key (unknown keys get the default: blocking, never silently lost).
+
+    ``lossless_images``: images block too (a file replayed as fast as its consumers take it, for
+    a recording or an evaluation that needs every frame; live, a stale frame is worth dropping)."""
     try:
         schema = topic_for_key(key).schema.SCHEMA
     except SchemaError:
         return DEFAULT_QOS
     if schema in DROPPABLE_SCHEMAS:
-        return IMAGE_QOS
+        return Qos(drop=False, priority=IMAGE_QOS.priority, express=IMAGE_QOS.express) if lossless_images else IMAGE_QOS
     if schema in SAFETY_SCHEMAS:
         return SAFETY_QOS
     return DEFAULT_QOS
@@ -144,6 +147,9 @@ class BaseBus:
     def __init__(self, device: str, compress_images: bool = False):
         self.device = device
         self.compress_images = compress_images
+        #: Images block under congestion instead of being dropped (set before the first publish;
+        #: see :func:`qos_for_key`).
+        self.lossless_images = False
         self.stats = BusStats()
         self._lock = threading.Lock()
 
@@ -286,7 +292,7 @@ class ZenohBus(BaseBus):
         message (truth, decisions, speech, control, IMU) blocks rather than vanish silently; safety
         messages go first and unbatched (:func:`qos_for_key`)."""
         z = self._zenoh
-        qos = qos_for_key(key)
+        qos = qos_for_key(key, self.lossless_images)
         return self.session.declare_publisher(
             key, congestion_control=z.CongestionControl.DROP if qos.drop else z.CongestionControl.BLOCK,
             priority=getattr(z.Priority, qos.priority), express=qos.express)

@@ -607,6 +607,9 @@ def main(argv: list[str] | None = None) -> int:
         stop = StopFlag()
         stop.install()
         bus = ZenohBus(bus_cfg)
+        # not paced: "as fast as consumers take them", so a slow consumer (a recorder) slows the
+        # replay rather than losing frames to zenoh's congestion drop
+        bus.lossless_images = not cfg.realtime
         replay_source = None
         source = None
         label = cfg.source

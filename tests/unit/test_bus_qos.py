@@ -27,6 +27,14 @@ def test_other_messages_block_rather_than_vanish(suffix):
     assert qos_for_key(key("wg0", suffix)) == DEFAULT_QOS and not DEFAULT_QOS.drop
 
 
+@pytest.mark.parametrize("suffix", ["camera/front/color", "camera/front/depth", "camera/left/color"])
+def test_lossless_images_block_and_still_go_last(suffix):
+    # a file replayed unpaced (capture --no-realtime) for a recording or an evaluation: every frame
+    q = qos_for_key(key("wg0", suffix), lossless_images=True)
+    assert not q.drop and q.priority == IMAGE_QOS.priority and q.express == IMAGE_QOS.express
+    assert qos_for_key(key("wg0", "voice/request"), lossless_images=True) == SAFETY_QOS
+
+
 def test_unknown_key_gets_the_blocking_default():
     assert qos_for_key("wayguide/wg0/no/such/topic") == DEFAULT_QOS
     assert qos_for_key("elsewhere/entirely") == DEFAULT_QOS
