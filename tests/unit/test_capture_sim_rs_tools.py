@@ -157,3 +157,6 @@ def test_realsense_playback_slow_to_start_is_waited_for_not_taken_as_the_end(mon
     assert src._pipe.waits == 5  # waited 5 x 10 ms before calling it a stall
     src._pipe = _StalledPipe(rs, rs.playback_status.stopped)
     assert src.read() is None and src._pipe.waits == 1
+    src._pipe = _StalledPipe(rs, rs.playback_status.playing)
+    src.stop.set()  # asked to stop while waiting: the end, not an error
+    assert src.read() is None and src._pipe.waits == 1

@@ -163,8 +163,10 @@ class RealSenseSource(Source):
                 raise DeviceError(f"realsense: no frame for {FRAME_TIMEOUT_MS} ms (disconnected?)")
             if self._playback_stopped():
                 return None  # end of the recording
+            if self.stop.is_set():
+                return None  # asked to stop while waiting: no frame, no error
             waited_s += FRAME_TIMEOUT_MS / 1000.0
-            if waited_s >= PLAYBACK_STALL_S or self.stop.is_set():
+            if waited_s >= PLAYBACK_STALL_S:
                 raise DeviceError(f"realsense: playback of {self.playback_file} gave no frame for {waited_s:.0f} s "
                                   "and has not stopped")
             log.info("realsense: playback slow to give a frame (%.0f s), still waiting", waited_s)
