@@ -236,7 +236,7 @@ class RealSenseBag:
 
         self.path = Path(path)
         if not self.path.is_file():
-            raise InputError(f"bag: expected an existing .bag file, got {str(self.path)!r}")
+            raise InputError(f"bag: expected an existing .bag or .db3 file, got {str(self.path)!r}")
         self.groundtruth: list[tuple[float, np.ndarray]] = []
         self.frame_errors = 0
         src = BagSource(self.path, realtime=False)
