@@ -18,7 +18,7 @@ import logging
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -69,7 +69,7 @@ def qos_for_key(key: str, lossless_images: bool = False) -> Qos:
     except SchemaError:
         return DEFAULT_QOS
     if schema in DROPPABLE_SCHEMAS:
-        return Qos(drop=False, priority=IMAGE_QOS.priority, express=IMAGE_QOS.express) if lossless_images else IMAGE_QOS
+        return replace(IMAGE_QOS, drop=False) if lossless_images else IMAGE_QOS
     if schema in SAFETY_SCHEMAS:
         return SAFETY_QOS
     return DEFAULT_QOS
