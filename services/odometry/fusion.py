@@ -179,6 +179,15 @@ class Odometer:
             self.gyro_gaps += 1
         self._gyro_spans = spans
         step, method, reason, conf, ok, mask = self._choose(gray, depth_m, stamp_ns, R_gyro, att, first, want_mask)
+        R_untrusted = None
+        if step is not None and not ok and not first:
+            # a step its own method does not trust (a weak flow step, too few points): on a slow
+            # walk overtaken by a person its few points are on the person, and it moved the walker
+            # 3 cm backwards per frame. Like every invalid step it moves on at the recent velocity
+            # (or holds), turning with the gyro; its rotation only where there is no gyro
+            R_untrusted = step[:3, :3]
+            step = None
+            reason += "; its motion not used"
         R_gyro_corr = None
         if R_gyro is not None and cfg.gyro_fusion and not first:
             # the gyro with the bias learnt from the visual rotation (gyrofusion.py); a flow step's
@@ -209,8 +218,8 @@ class Odometer:
             step[:3, 3] = 0.0
         v_w = None
         if step is None:
-            R_hold = R_gyro_corr if R_gyro_corr is not None else R_gyro
-            step = se3.make(R_hold if R_hold is not None else np.eye(3), np.zeros(3))
+            R_hold = next((R for R in (R_gyro_corr, R_gyro, R_untrusted) if R is not None), np.eye(3))
+            step = se3.make(R_hold, np.zeros(3))
             if not first:
                 v_w = self._recent_velocity(stamp_ns)
                 reason += "; position held" if v_w is None else \

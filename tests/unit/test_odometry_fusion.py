@@ -212,3 +212,29 @@ def test_a_walk_nothing_can_measure_for_a_moment_goes_on_at_the_recent_speed_the
     held_k = last_measured_k + int(DEAD_RECKON_MAX_S * 30)
     assert abs(est.T_w_c[2, 3] - step_m * held_k) < 0.06
     assert odo.dead_reckoned == held_k - last_measured_k
+
+
+def test_a_step_its_method_does_not_trust_moves_on_at_the_recent_speed_not_by_itself():
+    # a slow walk overtaken by a person (corridor 10 at 0.3 m/s, gyro gate on): the weak flow steps
+    # left, on the person's few points, are invalid, yet their motion was applied: 3 cm backwards
+    # per frame, 13 cm of error in 0.4 s. An invalid step is not the walker's motion: like a
+    # refused or dark one it moves on at the recent velocity, turning with the gyro
+    from services.odometry import pose as se3
+    from services.odometry.synth import Scene, room
+
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=5, front_m=30.0), intr)
+    odo = Odometer(intr, OdometryConfig(), "auto")
+    step_m, walked, weak = 0.01, 15, 5
+    backwards = se3.make(np.eye(3), [0.0, 0.0, -0.03])
+    for k in range(walked + weak):
+        bounce = (0.0, -G + 1.5 * math.sin(2 * math.pi * 2.0 * k / 30), 0.0)  # the IMU says walking
+        c, d = scene.render(se3.make(np.eye(3), [0.0, 0.0, step_m * min(k, walked - 1)]))
+        if k == walked:
+            odo._choose = lambda *a: (backwards, "flow", "weak: only 12 points", 0.05, False, None)
+        est = odo.process(c, d, k * FRAME_NS, _imu(k, accel=bounce))
+        if k >= walked:
+            assert not est.valid and "its motion not used" in est.reason and "moving on at" in est.reason
+    # on at 0.3 m/s for the weak frames, not 3 cm backwards each
+    assert abs(est.T_w_c[2, 3] - step_m * (walked - 1 + weak)) < 0.02, est.T_w_c[2, 3]
+    assert odo.dead_reckoned == weak
