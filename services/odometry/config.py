@@ -62,9 +62,10 @@ class OdometryConfig:
     #: A flow step that turns far off the gyro (flow.py, GYRO_GATE_DEG) is a lock on a moving
     #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
     #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S). Off:
-    #: slow corridor 101 (a person overtaking) 17.4 -> 0.45 % drift, but on 15 fresh slow walks
-    #: worse on 4, better on none (corridor 10 0.75 -> 1.49 %). (The replay tests that walked
-    #: short with it were a gyro batch arriving after its frame: mended, services/odometry/README.md.)
+    #: slow corridor 101 (a person overtaking) 17.4 -> 0.50 % drift; on 15 fresh slow walks 13
+    #: under 1 % like the default, +0.02-0.12 % on four (corridor 10 0.75 -> 0.79 % since invalid
+    #: weak steps no longer move the walker), but the 40 normal walks and the compose replay are not
+    #: re-run with it yet (services/odometry/README.md).
     gyro_gate: bool = False
     #: Sigma (px) of a Gaussian that smooths the image flow tracks (flow.prefilter; 0 = off).
     #: Optical flow on an under-sampled (aliased) image is biased toward whole-pixel motion
