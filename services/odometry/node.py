@@ -158,6 +158,10 @@ class OdometryNode:
                 self._imu_newest_ns = max(batch.stamps_ns)
                 self._imu_rx_t = time.monotonic()
 
+    def _imu_reaches(self, stamp_ns: int) -> bool:
+        """Whether the IMU samples taken so far reach the frame at ``stamp_ns`` (IMU_REACH_NS)."""
+        return self._imu_newest_ns is not None and self._imu_newest_ns >= stamp_ns - IMU_REACH_NS
+
     def run_once(self, timeout_s: float = 0.0) -> Odometry | None:
         pair = self.frames.take(timeout_s)
         if pair is None:
@@ -166,11 +170,10 @@ class OdometryNode:
         self.last_frame_t = time.monotonic()
         stamp = color_msg.header.stamp_ns
         self._take_imu(self.imu.drain())
-        if self._imu_newest_ns is not None and self._imu_newest_ns >= stamp - IMU_REACH_NS:
-            self._imu_late_run = 0
-        elif self._imu_rx_t is not None and time.monotonic() - self._imu_rx_t < IMU_STALE_S:
+        fresh = self._imu_rx_t is not None and time.monotonic() - self._imu_rx_t < IMU_STALE_S
+        if fresh and not self._imu_reaches(stamp) and self._imu_late_run < IMU_LATE_RUN_MAX:
             deadline = time.monotonic() + IMU_WAIT_S
-            while self._imu_late_run < IMU_LATE_RUN_MAX and self._imu_newest_ns < stamp - IMU_REACH_NS:
+            while not self._imu_reaches(stamp):
                 left = deadline - time.monotonic()
                 batch = self.imu.get(left) if left > 0 else None
                 if batch is None:
@@ -180,9 +183,8 @@ class OdometryNode:
                     self._imu_late_run += 1
                     break
                 self._take_imu([batch, *self.imu.drain()])
-            else:
-                if self._imu_newest_ns >= stamp - IMU_REACH_NS:
-                    self._imu_late_run = 0
+        if self._imu_reaches(stamp):
+            self._imu_late_run = 0
         self._imu_pending.sort(key=lambda s: s[0])
         now = [s for s in self._imu_pending if s[0] <= stamp]
         self._imu_pending = [s for s in self._imu_pending if s[0] > stamp]
