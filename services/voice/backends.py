@@ -630,19 +630,23 @@ class _AplayStream(OutStream):
     def drain(self) -> bool:
         try:
             self.proc.stdin.close()
-        except BrokenPipeError:
-            pass
+        except BrokenPipeError:  # aplay already exited: its exit status below says how
+            log.debug("aplay: stdin already closed")
         while self.proc.poll() is None:
             if self._cancel.wait(0.01):
                 return False
-        return not self._cancel.is_set()
+        if self._cancel.is_set():
+            return False
+        if self.proc.returncode != 0:  # the device went away, or aplay could not open it
+            raise DeviceError(f"aplay exited with status {self.proc.returncode}: the audio may not have played")
+        return True
 
     def close(self) -> None:
         if self.proc.poll() is None:
             try:
                 self.proc.stdin.close()
-            except BrokenPipeError:
-                pass
+            except BrokenPipeError:  # aplay already exited (a failed play was reported by drain)
+                log.debug("aplay: stdin already closed")
             try:
                 self.proc.wait(timeout=5)
             except subprocess.TimeoutExpired:

@@ -59,6 +59,11 @@ EARCON_CHUNK_S = 0.02
 EARCON_LEAD_S = 0.06
 #: A hazard-tone event is published when the distance moves by at least this much.
 EARCON_EVENT_STEP_M = 0.5
+#: After the earcon output fails, it is opened again this often: quick enough that a restarted
+#: sound server brings the tones back within a stride, slow enough not to spin on a missing device.
+EARCON_RETRY_S = 0.2
+#: The heartbeat's detail while the earcon output fails (cleared when it works again).
+EARCON_FAILED = "earcon output failed"
 #: The crossing state counts as stale (stop the "cannot judge" earcon) after this long.
 CROSSING_STALE_S = 2.0
 #: Speech longer than this is cut to it: nobody can act on a paragraph while walking.
@@ -95,7 +100,8 @@ class VoiceNode:
         self._event_lock = threading.Lock()
         self._internal_ids = itertools.count()
         self.counters: dict[str, int] = {"events": 0, "tts_errors": 0, "earcon_events": 0,
-                                         "unknown_earcons": 0, "truncated": 0, "loop_errors": 0}
+                                         "unknown_earcons": 0, "truncated": 0, "loop_errors": 0,
+                                         "earcon_errors": 0}
         # earcon inputs (guarded by _hz_lock)
         self._hz_lock = threading.Lock()
         self._hazard: tuple[float, float | None, float] | None = None  # distance, bearing, t_mono
@@ -404,6 +410,16 @@ class VoiceNode:
                 self._unknown_next_s = now + self.cfg.unknown_repeat_s
         return distance, bearing, unknown_due
 
+    @staticmethod
+    def _close_quietly(stream: OutStream | None) -> None:
+        """Close a stream that failed; a second error from it is logged, not raised (None back)."""
+        if stream is not None:
+            try:
+                stream.close()
+            except Exception as exc:  # closing what already broke: nothing left to play
+                log.warning("voice earcons: closing the failed output: %s", exc)
+        return None
+
     def _earcon_loop(self) -> None:
         sr = earcons.SAMPLE_RATE_HZ
         n = int(EARCON_CHUNK_S * sr)
@@ -414,6 +430,7 @@ class VoiceNode:
         t0 = 0.0
         frames = 0
         last_reported: float | None = None
+        failure: str | None = None  # the output's last error, until it works again
         while not self.stop.is_set():
             try:
                 now = time.monotonic()
@@ -450,13 +467,29 @@ class VoiceNode:
                         motif_pos = None
                 stream.write(earcons.to_int16(chunk))
                 frames += n
+                if failure is not None:
+                    failure = None
+                    log.info("voice earcons: the output works again")
+                    if self.heartbeat.state == "degraded" and self.heartbeat.detail.startswith(EARCON_FAILED):
+                        self.heartbeat.set("ok")
                 ahead = t0 + frames / sr - EARCON_LEAD_S - time.monotonic()
                 if ahead > 0:
                     self.stop.wait(ahead)
+            except DeviceError as exc:
+                # the output failed (aplay died, the device went away): that stream is not written
+                # again, the next chunk opens a new one; until then the service says it is degraded
+                self.counters["earcon_errors"] += 1
+                self.heartbeat.set("degraded", f"{EARCON_FAILED}: {exc}")
+                if str(exc) != failure:  # once per kind of failure, not every retry
+                    log.error("voice earcons: %s; opening the output again", exc)
+                failure = str(exc)
+                stream = self._close_quietly(stream)
+                self.stop.wait(EARCON_RETRY_S)
             except Exception:  # earcons must keep going, speech is separate
                 self.counters["loop_errors"] += 1
                 log.exception("voice earcon loop")
-                self.stop.wait(0.2)
+                stream = self._close_quietly(stream)
+                self.stop.wait(EARCON_RETRY_S)
         if stream is not None:
             stream.close()
 

@@ -176,3 +176,24 @@ def test_espeak_keeps_one_process_waiting_and_reaps_it_on_close():
         spare = backend._spare
         backend.close()
     assert spare.poll() is not None
+
+
+@pytest.mark.parametrize("status", [0, 3])
+def test_aplay_stream_reports_a_failed_exit(tmp_path, status):
+    """aplay that exits with an error after taking the audio (device gone, cannot open it) is a
+    failed play, not a finished one: a silent failure here is a missed warning."""
+    from services.voice.backends import _AplayStream
+
+    exe = tmp_path / "aplay"
+    exe.write_text(f"#!/bin/sh\ncat > /dev/null\nexit {status}\n")
+    exe.chmod(0o755)
+    stream = _AplayStream(str(exe), 16000, 1, "test")
+    try:
+        stream.write(np.zeros(1600, np.int16))
+        if status == 0:
+            assert stream.drain() is True
+        else:
+            with pytest.raises(DeviceError, match="status 3"):
+                stream.drain()
+    finally:
+        stream.close()

@@ -231,3 +231,51 @@ def test_espeak_trailing_silence_is_not_played(tmp_path):
     with wave.open(fin.audio_path) as w:
         played = np.frombuffer(w.readframes(w.getnframes()), dtype="<i2")
     assert np.abs(played[-2048:]).max() > 200  # ends on speech, not on a pause
+
+
+def test_earcon_output_that_fails_is_opened_again():
+    """aplay dying (or the device going away) mid-tone must not silence the earcons for good: the
+    broken stream is dropped, a new one opened, and meanwhile the service says it is degraded."""
+    from services.voice.backends import AudioSink, OutStream
+    from services.voice.node import EARCON_FAILED
+    from wayguide.errors import DeviceError
+
+    class Broken(OutStream):
+        def _emit(self, frames):
+            raise DeviceError("aplay exited (1) while playing")
+
+    class Working(OutStream):
+        def _emit(self, frames):
+            pass
+
+    class FlakySink(AudioSink):
+        name = "flaky"
+
+        def __init__(self):
+            self.earcon_streams = []
+
+        def open(self, sample_rate, channels=1, label="speech"):
+            cls = Broken if label == "earcons" and not self.earcon_streams else Working
+            s = cls(sample_rate, channels, label, realtime=False)
+            if label == "earcons":
+                self.earcon_streams.append(s)
+            return s
+
+    net = FakeNetwork()
+    bus, peer = FakeBus("wg0", net), FakeBus("wg0", net)
+    sink = FlakySink()
+    node = VoiceNode(bus, VoiceConfig(watched=[]), SilentBackend(), sink, StopFlag()).start()
+    details = set()
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.5:
+            peer.publish("obstacles/hazards", _obstacles(1.0, 0.0))
+            details.add(node.heartbeat.detail)
+            time.sleep(0.01)
+    finally:
+        node.close()
+    assert len(sink.earcon_streams) == 2 and sink.earcon_streams[1].frames_written > 0
+    assert node.counters["earcon_errors"] == 1, node.counters
+    assert node.counters["loop_errors"] == 0, node.counters
+    assert any(d.startswith(EARCON_FAILED) for d in details), details
+    assert not node.heartbeat.detail.startswith(EARCON_FAILED)  # it works again
