@@ -61,12 +61,12 @@ class OdometryConfig:
     keyframe_tracking: bool = False
     #: A flow step that turns far off the gyro (flow.py, GYRO_GATE_DEG) is a lock on a moving
     #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
-    #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S). Off:
-    #: slow corridor 101 (a person overtaking) 17.4 -> 0.50 % drift; on 15 fresh slow walks 13
-    #: under 1 % like the default, +0.02-0.12 % on four (corridor 10 0.75 -> 0.79 % since invalid
-    #: weak steps no longer move the walker), but the 40 normal walks and the compose replay are not
-    #: re-run with it yet (services/odometry/README.md).
-    gyro_gate: bool = False
+    #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S). On since
+    #: 2026-12-14: slow corridor 101 (a person overtaking) 17.4 -> 0.50 % drift; 15 fresh slow
+    #: walks 13 under 1 % as without it; 40 fresh walks at walking speed 36 under 1 % as without it
+    #: (median 0.52 against 0.55 %, mean difference -0.004 %: no change beyond the spread;
+    #: services/odometry/README.md). Off takes the chain's own rotation whatever the gyro says.
+    gyro_gate: bool = True
     #: Sigma (px) of a Gaussian that smooths the image flow tracks (flow.prefilter; 0 = off).
     #: Optical flow on an under-sampled (aliased) image is biased toward whole-pixel motion
     #: ("peak locking", known from particle image velocimetry): the simulator's images are point

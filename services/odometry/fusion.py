@@ -4,7 +4,8 @@ Per frame, ``auto``:
 
 1. the IMU gives the rotation since the last frame (gyro) and gravity (roll/pitch);
 2. method 2 (tracked features, PnP) runs on every frame; it is used when its confidence (inlier
-   count and share) clears ``flow_min_confidence``: it is the only full 6-DoF estimate;
+   count and share) clears ``flow_min_confidence``: it is the only full 6-DoF estimate; with
+   ``gyro_gate`` (on) a step that turns off the gyro is a body moving past, not the walk (flow.py);
 3. otherwise method 1 (X-shape) when a smooth static wall is in range, with the gyro's rotation;
 4. otherwise method 3 (whole-frame fit), run only then (it costs more), with the gyro's roll;
 5. otherwise nothing is trusted: the rotation still comes from the gyro, the position moves on at
