@@ -7,12 +7,24 @@ the heading drifts from the start heading or the user drifts sideways off the cr
 says "hurry" (past half way) or "go back" (not yet) when a vehicle would reach the margin
 before the user is across, and reports the far side when the obstacles service sees the kerb up
 ahead late in the crossing, or when the whole road width is covered.
+
+What it does not trust blindly (each would leave the user without guidance in the road): an
+odometry restart (the pose jumps to a new origin: the crossing's reference is carried into the
+new frame, not read as metres walked), poses that stop coming (the status says the position is
+unknown), a user who walked back to the kerb (the crossing is over: decide again), and a
+crossing that takes far longer than it should (over: decide again).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+#: A pose step faster than this is no walk: the odometry started a new frame (it restarted, or
+#: the camera came back); a running walker reaches ~2.5 m/s, odometry jitter is centimetres.
+POSE_JUMP_SPEED_MPS = 3.0
+#: ... and at least this far (a late pose after a short gap is not a restart).
+POSE_JUMP_MIN_M = 0.5
 
 
 @dataclass
@@ -31,6 +43,14 @@ class CrossingConfig:
     start_timeout_s: float = 6.0
     #: How much earlier than the user's remaining time a vehicle must be to raise the alarm.
     alarm_margin_s: float = 1.0
+    #: No pose for this long while crossing: the progress is unknown and the status says so
+    #: (odometry publishes at the camera's rate; 2 s is many frames, not one late message).
+    pose_stale_s: float = 2.0
+    #: Back within this of the start after the crossing began: the user went back to the kerb.
+    back_at_kerb_m: float = 0.3
+    #: A crossing still going after this many times its expected duration (road width over
+    #: walking speed, plus start_timeout_s) is over: the user is off the road by then.
+    max_duration_factor: float = 3.0
 
 
 @dataclass
@@ -44,6 +64,7 @@ class CrossingStatus:
     alarm_track_id: int | None
     time_left_s: float
     reason: str
+    position_lost: bool = False  # no pose for pose_stale_s: progress_m is the last known
 
 
 def _wrap_deg(a: float) -> float:
@@ -65,19 +86,56 @@ class CrossingMonitor:
         self._veer_since: float | None = None
         self.phase = "waiting_start"
         self.kerb_seen = False
+        self.end_reason = ""
+        self.frame_resets = 0
+        self.last_pose_t_s: float | None = None
+        self._last_pose: tuple[float, float, float, float | None] | None = None  # t, x, z, heading
 
     def start(self, t_s: float, position_m, heading_deg: float | None) -> None:
         self.start_t_s = t_s
         self.start_xz = (float(position_m[0]), float(position_m[2]))
         self.start_heading_deg = heading_deg
         self.phase = "waiting_start"
+        self.last_pose_t_s = t_s
+        self._last_pose = (t_s, self.start_xz[0], self.start_xz[1], heading_deg)
+
+    def max_duration_s(self) -> float:
+        return self.cfg.max_duration_factor * (self.road_width_m / self.walking_speed_mps + self.cfg.start_timeout_s)
+
+    def _carry_into_new_frame(self, old: tuple[float, float, float | None], new: tuple[float, float, float | None]) -> None:
+        """The odometry restarted: the same place is ``old`` (x, z, heading) in the previous frame
+        and ``new`` in this one. The start, the crossing direction and the start heading are
+        carried over (turned by the heading change, moved so that old maps onto new)."""
+        (xo, zo, ho), (xn, zn, hn) = old, new
+        turn_deg = _wrap_deg(hn - ho) if hn is not None and ho is not None else 0.0
+        c, s = math.cos(math.radians(turn_deg)), math.sin(math.radians(turn_deg))
+
+        def turn(x: float, z: float) -> tuple[float, float]:  # adds turn_deg to the azimuth atan2(x, z)
+            return x * c + z * s, z * c - x * s
+
+        if self.start_xz is not None:
+            rx, rz = turn(self.start_xz[0] - xo, self.start_xz[1] - zo)
+            self.start_xz = (xn + rx, zn + rz)
+        if self.direction is not None:
+            self.direction = turn(*self.direction)
+        if self.start_heading_deg is not None:
+            self.start_heading_deg = _wrap_deg(self.start_heading_deg + turn_deg)
+        self.frame_resets += 1
 
     def update_pose(self, t_s: float, position_m, heading_deg: float | None) -> None:
         if self.start_xz is None:
             self.start(t_s, position_m, heading_deg)
             return
-        dx = float(position_m[0]) - self.start_xz[0]
-        dz = float(position_m[2]) - self.start_xz[1]
+        x, z = float(position_m[0]), float(position_m[2])
+        if self._last_pose is not None:
+            t0, x0, z0, h0 = self._last_pose
+            jump_m = math.hypot(x - x0, z - z0)
+            if jump_m > max(POSE_JUMP_MIN_M, POSE_JUMP_SPEED_MPS * max(t_s - t0, 0.0)):
+                self._carry_into_new_frame((x0, z0, h0), (x, z, heading_deg))
+        self._last_pose = (t_s, x, z, heading_deg)
+        self.last_pose_t_s = t_s
+        dx = x - self.start_xz[0]
+        dz = z - self.start_xz[1]
         dist = math.hypot(dx, dz)
         if self.direction is None:
             if dist >= self.cfg.direction_after_m:
@@ -116,7 +174,14 @@ class CrossingMonitor:
             self.phase = "arrived"
         if self.phase == "waiting_start" and self.start_t_s is not None and \
                 t_s - self.start_t_s > self.cfg.start_timeout_s:
-            self.phase = "abandoned"
+            self.phase, self.end_reason = "abandoned", "the user did not set off"
+        if self.phase == "crossing":
+            if self.progress_m <= self.cfg.back_at_kerb_m:
+                self.phase, self.end_reason = "abandoned", "back at the kerb"
+            elif self.start_t_s is not None and t_s - self.start_t_s > self.max_duration_s():
+                self.phase, self.end_reason = "abandoned", f"the crossing took over {self.max_duration_s():.0f} s"
+        lost = self.phase == "crossing" and self.last_pose_t_s is not None and \
+            t_s - self.last_pose_t_s > self.cfg.pose_stale_s
         veer = None
         if self._veer_since is not None and t_s - self._veer_since >= self.cfg.veer_persist_s:
             if abs(self.lateral_m) > 0.2:
@@ -134,9 +199,13 @@ class CrossingMonitor:
                     break
         if self.phase == "arrived":
             reason = "far side reached (kerb up)" if self.kerb_seen else "far side reached (road width covered)"
+        elif self.phase == "abandoned":
+            reason = f"crossing over: {self.end_reason}"
         elif alarm:
             reason = f"vehicle {alarm_id} closes the gap: {alarm}"
         else:
             reason = f"crossing: {self.progress_m:.1f} of {self.road_width_m:.1f} m"
+        if lost:
+            reason += f"; position unknown (no pose for {t_s - self.last_pose_t_s:.0f} s)"
         return CrossingStatus(self.phase, self.progress_m, self.heading_error_deg, self.lateral_m, veer,
-                              alarm, alarm_id, time_left, reason)
+                              alarm, alarm_id, time_left, reason, lost)

@@ -140,6 +140,23 @@ def _side_word(camera: str) -> str:
     return {"left": "left", "right": "right"}.get(camera, "side")
 
 
+
+def lost_passing(lv: LostView, now_s: float, need_m: float, cfg: DecisionConfig) -> bool:
+    """Whether an approaching vehicle lost from view may be passing the crossing unseen now: lost
+    within the sight needed, until all of its longest plausible length has gone by."""
+    e = lv.estimate
+    if not e.approaching or e.distance_m is None:
+        return False
+    if e.distance_m - LOST_FAR_K_SIGMA * (e.distance_sigma_m or 0.0) > need_m:
+        # Lost beyond the sight needed (a far, flickering detection): were it real and still
+        # coming, it is seen again inside the reliable range (>= need, else UNKNOWN) before it
+        # could reach the crossing within the crossing time; hiding is the occlusion check's.
+        return False
+    v = max(e.speed_mps or 0.0, 1.0)
+    length = VEHICLE_LENGTH_M.get(lv.class_name, max(VEHICLE_LENGTH_M.values()))
+    hold = cfg.lost_hold_s + (length + 2 * cfg.safety_margin_m) / v
+    return now_s - lv.lost_at_s < hold
+
 def decide(inp: DecisionInputs, cfg: DecisionConfig) -> Decision:
     ct = cfg.crossing_time_s()
     need = cfg.sight_needed_m()
@@ -189,17 +206,7 @@ def decide(inp: DecisionInputs, cfg: DecisionConfig) -> Decision:
             worst = (e.time_to_margin_low_s, tv)
     for lv in inp.lost:
         e = lv.estimate
-        if not e.approaching or e.distance_m is None:
-            continue
-        if e.distance_m - LOST_FAR_K_SIGMA * (e.distance_sigma_m or 0.0) > need:
-            # Lost beyond the sight needed (a far, flickering detection): were it real and still
-            # coming, it is seen again inside the reliable range (>= need, else UNKNOWN) before it
-            # could reach the crossing within the crossing time; hiding is the occlusion check's.
-            continue
-        v = max(e.speed_mps or 0.0, 1.0)
-        length = VEHICLE_LENGTH_M.get(lv.class_name, max(VEHICLE_LENGTH_M.values()))
-        hold = cfg.lost_hold_s + (length + 2 * cfg.safety_margin_m) / v
-        if now - lv.lost_at_s < hold and (e.time_to_margin_low_s is None or e.time_to_margin_low_s < needed_s):
+        if lost_passing(lv, now, need, cfg) and (e.time_to_margin_low_s is None or e.time_to_margin_low_s < needed_s):
             return out("WAIT", f"{lv.class_name} from the {side} passing, out of view",
                        blocking_track_id=lv.track_id)
     for tid, cls, dist in inp.front_near:

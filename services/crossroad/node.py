@@ -349,9 +349,11 @@ class CrossroadNode:
         for r in out.speech:
             self.bus.publish("voice/request", r)
             self.counters["speech"] += 1
-        state = "ok" if self.pipe.detector_ok else "degraded"
+        state = "ok" if self.pipe.detector_ok and not out.degraded else "degraded"
         # The decision only (its reason changes every few frames and the heartbeat logs changes).
-        self.heartbeat.set(state, out.decision if state == "ok" else self.pipe.detector_error)
+        detail = out.decision if state == "ok" else "; ".join(
+            x for x in (self.pipe.detector_error if not self.pipe.detector_ok else "", out.degraded) if x)
+        self.heartbeat.set(state, detail)
 
     def run(self, stop: StopFlag) -> None:
         next_decision = time.monotonic()

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from schemas.messages import SpeechRequest
 from services.crossroad.config import CrossroadConfig
 from services.crossroad.crossing import CrossingMonitor, CrossingStatus
-from services.crossroad.decision import (Decision, DecisionInputs, LostView, TrackView, decide,
+from services.crossroad.decision import (Decision, DecisionInputs, LostView, TrackView, decide, lost_passing,
                                          occlusion_start_m)
 from services.crossroad.detector_model import reliable_range_all_m
 from services.crossroad.lights import LightReading
@@ -62,6 +62,8 @@ class StepOutput:
     blocking_track_id: int | None = None
     speech: list[SpeechRequest] = field(default_factory=list)
     crossing: CrossingStatus | None = None
+    #: What the crossroad cannot see or know right now although it keeps going (heartbeat detail).
+    degraded: str = ""
 
 
 class CrossroadPipeline:
@@ -282,15 +284,53 @@ class CrossroadPipeline:
                 speech.append(r)
         return self._out(d.decision, d.reason, road, now_s, speech, d)
 
-    def _step_crossing(self, now_s: float, speech: list) -> StepOutput:
-        road = self.road.state(now_s, hold=True)
-        cam = road.wanted_camera
+    def _crossing_times(self, now_s: float, cam: str) -> list[tuple[int, float]]:
+        """(track id, lower bound of the time to the margin, s) of the vehicles that may reach
+        the user: the side camera's last view, aged by how old that view is (a frozen estimate
+        would otherwise never come closer), and the approaching vehicles lost from view that may
+        be passing now (decision.lost_passing), aged from when they were lost."""
+        age_s = max(0.0, now_s - self.side_last.get(cam, now_s))
         times = []
         for t, e in self.side_estimates.get(cam, []):
             if e.approaching and (t.confirmed or e.time_to_margin_low_s is not None):
-                times.append((t.track_id, e.time_to_margin_low_s if e.time_to_margin_low_s is not None else 0.0))
+                t_low = e.time_to_margin_low_s if e.time_to_margin_low_s is not None else 0.0
+                times.append((t.track_id, max(0.0, t_low - age_s)))
+        need = self.dcfg.sight_needed_m()
+        for lv in self.lost.get(cam, []):
+            if lost_passing(lv, now_s, need, self.dcfg):
+                t_low = lv.estimate.time_to_margin_low_s or 0.0
+                times.append((lv.track_id, max(0.0, t_low - (now_s - lv.lost_at_s))))
         times.sort(key=lambda x: x[1])
-        st = self.monitor.status(now_s, times)
+        return times
+
+    def _crossing_blind(self, now_s: float, cam: str) -> str:
+        """What the crossroad cannot see while the user is on the road ('' when it sees)."""
+        if cam not in ("left", "right"):
+            return ""
+        last = self.side_last.get(cam)
+        if last is None or now_s - last > SIDE_RUNNING_S:
+            return f"{cam} camera lost"
+        if not self.detector_ok:
+            return "vehicle detector failed"
+        return ""
+
+    def _step_crossing(self, now_s: float, speech: list) -> StepOutput:
+        road = self.road.state(now_s, hold=True)
+        cam = road.wanted_camera
+        st = self.monitor.status(now_s, self._crossing_times(now_s, cam))
+        blind = self._crossing_blind(now_s, cam)
+        degraded = "; ".join(x for x in (blind, "position unknown" if st.position_lost else "") if x)
+        if self.cfg.speak and st.phase == "crossing":
+            # Said once per cause (the speaker repeats a warning at most every few seconds): the
+            # user on the road must know what the device no longer watches, not hear silence
+            if blind:
+                r = self.speaker.on_warning(now_s, "blind", f"{blind.capitalize()}. Listen for traffic.")
+                if r:
+                    speech.append(r)
+            if st.position_lost:
+                r = self.speaker.on_warning(now_s, "position", "Position lost. Listen for traffic.")
+                if r:
+                    speech.append(r)
         if self.cfg.speak:
             if st.alarm:
                 r = self.speaker.on_alarm(now_s, st.alarm, self._class_of(cam, st.alarm_track_id) or "car", cam)
@@ -308,9 +348,11 @@ class CrossroadPipeline:
                     speech.append(r)
             return self._out("ARRIVED", st.reason, road, now_s, speech, crossing=st)
         if st.phase == "abandoned":
-            self.mode, self.monitor = "deciding", None
-        return self._out("CROSSING", st.reason, road, now_s, speech, crossing=st,
-                         blocking=st.alarm_track_id)
+            self.mode, self.monitor = "deciding", None  # the same kerb: what is known of the road stays
+        reason = f"{st.reason}; {blind}" if blind else st.reason
+        out = self._out("CROSSING", reason, road, now_s, speech, crossing=st, blocking=st.alarm_track_id)
+        out.degraded = degraded
+        return out
 
     def _out(self, decision: str, reason: str, road: RoadState, now_s: float, speech, d: Decision | None = None,
              crossing: CrossingStatus | None = None, blocking: int | None = None) -> StepOutput:

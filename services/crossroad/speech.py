@@ -25,6 +25,9 @@ SOURCE = "crossroad"
 CROSS_TTL_S = 1.5
 DECISION_TTL_S = 3.0
 URGENT_TTL_S = 1.5
+#: A warning of what the device no longer watches on the road is said again this often while it
+#: lasts: one sentence every few seconds, so it is neither missed nor talked over the traffic.
+WARNING_REPEAT_S = 5.0
 #: voice/event outcomes that mean the user did not hear the request in full.
 NOT_HEARD = frozenset({"expired", "dropped", "interrupted"})
 #: Keys asked for again when not heard. The road's announcement is context only: the decision
@@ -148,6 +151,16 @@ class Speaker:
         if last is not None and t_s - last.t_s < 3.0:
             return None
         return self._req(t_s, text, "high", key, DECISION_TTL_S, None, "crossing_veer")
+
+    def on_warning(self, t_s: float, cause: str, text: str) -> SpeechRequest | None:
+        """What the device no longer watches while the user is on the road (a camera lost, the
+        position unknown): high (an urgent "Go back!" still cuts it), said again every
+        WARNING_REPEAT_S while it lasts."""
+        key = f"crossroad:warning:{cause}"
+        last = self._last.get(key)
+        if last is not None and last.text == text and t_s - last.t_s < WARNING_REPEAT_S:
+            return None
+        return self._req(t_s, text, "high", key, DECISION_TTL_S, None, "crossing_warning")
 
     def on_road(self, t_s: float, side: str) -> SpeechRequest | None:
         key = "crossroad:road"

@@ -143,3 +143,37 @@ def test_cross_only_on_a_road_known_to_be_one_way():
     # Vehicles seen both ways contradict "one-way": cannot judge.
     both = RoadState(True, "right", True, 2, 2, "road")
     assert decide(inputs(road=both), CFG).decision == "UNKNOWN"
+
+
+def test_a_side_camera_lost_while_crossing_is_said_and_its_last_view_ages():
+    """On the road, the side camera stops: the last estimate of a car coming must age (a frozen
+    one never comes closer and the alarm went quiet as the user's time left shrank), and the user
+    is told what the device no longer watches; the heartbeat detail says it too."""
+    from services.crossroad.crossing import CrossingMonitor
+
+    cfg = CrossroadConfig(road_width_m=7.0, speed_limit_kmh=50.0, side_width=1920, side_height=1080,
+                          side_hfov_deg=30.0, tiling=True)
+    from services.crossroad.detector_model import load_profile
+
+    pipe = CrossroadPipeline(cfg, load_profile())
+    pipe.road.camera = "right"
+    v, d0 = 10.0, 60.0
+    for k in range(21):  # tracked until t = 2 s, then the camera stops
+        t = k * 0.1
+        pipe.on_side("right", t, [("car", 0.9, car_box(d0 - v * t, v_px=700.0))])
+    assert any(e.approaching and e.time_to_margin_low_s is not None for _, e in pipe.side_estimates["right"])
+    pipe.mode = "crossing"
+    pipe.monitor = CrossingMonitor(cfg.road_width_m, pipe.dcfg.walking_speed_mps, cfg.crossing())
+    pipe.monitor.start(2.0, [0.0, 0.0, 0.0], 0.0)
+    said, alarms, degraded = [], {}, {}
+    for k in range(1, 41):  # walking on at 1 m/s, 2.0 .. 6.0 s
+        t = 2.0 + 0.1 * k
+        pipe.on_pose(t, [0.0, 0.0, 1.0 * (t - 2.0)], 0.0)
+        out = pipe.step(t)
+        said += [(round(t, 1), r.text) for r in out.speech]
+        alarms[round(t, 1)] = out.crossing.alarm if out.crossing is not None else None
+        degraded[round(t, 1)] = out.degraded
+    assert any("Right camera lost" in text for _, text in said), said
+    assert "right camera lost" in degraded[4.0]
+    # the car is ~10 m away at 5 s: the alarm holds (it went quiet before, on the frozen estimate)
+    assert alarms[5.0] is not None and alarms[6.0] is not None, alarms

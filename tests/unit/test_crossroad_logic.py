@@ -275,6 +275,66 @@ def test_crossing_arrives_by_distance_and_abandons_when_user_does_not_go():
     assert m2.status(10.0, []).phase == "abandoned"
 
 
+def _walk(m, t0, z0, z1, speed=1.0, dt=0.1, x=0.0, heading=0.0):
+    t, z = t0, z0
+    step = speed * dt if z1 >= z0 else -speed * dt
+    while (z1 - z) * step > 0:
+        t, z = t + dt, z + step
+        m.update_pose(t, [x, 0.0, z], heading)
+    return t
+
+
+def test_crossing_without_poses_says_position_unknown_then_ends():
+    """Odometry that stops mid-road must not freeze the crossing for good: the status says the
+    position is unknown, and a crossing far longer than expected is over (decide again)."""
+    m = CrossingMonitor(7.0, 0.9)
+    m.start(0.0, [0, 0, 0], 0.0)
+    t = _walk(m, 0.0, 0.0, 2.0)
+    assert m.status(t + 0.5, []).phase == "crossing" and not m.status(t + 0.5, []).position_lost
+    st = m.status(t + 3.0, [])
+    assert st.phase == "crossing" and st.position_lost and "position unknown" in st.reason
+    assert m.status(t + 3.0, [(4, 1.0)]).alarm is not None  # vehicles still raise the alarm
+    assert m.status(m.max_duration_s() + 1.0, []).phase == "abandoned"
+
+
+def test_crossing_ends_when_the_user_walks_back_to_the_kerb():
+    """After "Go back!" the user returns to the kerb: the crossing is over, not an alarm forever."""
+    m = CrossingMonitor(7.0, 0.9)
+    m.start(0.0, [0, 0, 0], 0.0)
+    t = _walk(m, 0.0, 0.0, 1.5)
+    assert m.status(t, [(4, 1.0)]).alarm == "go back"
+    t = _walk(m, t, 1.5, 0.1)
+    st = m.status(t, [(4, 1.0)])
+    assert st.phase == "abandoned" and st.alarm is None and "back at the kerb" in st.reason
+
+
+@pytest.mark.parametrize("turn_deg", [0.0, 90.0, -135.0])
+def test_an_odometry_restart_is_not_metres_walked(turn_deg):
+    """The odometry restarting mid-road puts the pose at a new origin (and heading 0): the jump
+    is not walked distance (it used to read as the far side reached), the progress goes on."""
+    import math
+
+    m = CrossingMonitor(7.0, 0.9)
+    h0 = turn_deg  # the old frame's heading of the walk
+    a = math.radians(h0)
+    ox, oz = 150.0, 80.0
+    m.start(0.0, [ox, 0, oz], h0)
+    t = 0.0
+    for k in range(1, 21):  # 2 m along the heading h0 in the old frame
+        t = k * 0.1
+        d = 0.1 * k
+        m.update_pose(t, [ox + d * math.sin(a), 0, oz + d * math.cos(a)], h0)
+    assert m.status(t, []).progress_m == pytest.approx(2.0, abs=0.01)
+    # restart: the same place is the origin now, facing along +z (heading 0)
+    for k in range(1, 11):
+        m.update_pose(t + 0.1 * k, [0.0, 0.0, 0.1 * k], 0.0)
+    st = m.status(t + 1.0, [])
+    assert st.phase == "crossing", st.reason
+    # 2 m before, 0.9 m after (the one step across the restart is not known: 0.1 m lost)
+    assert st.progress_m == pytest.approx(2.9, abs=0.05) and abs(st.lateral_m) < 0.05
+    assert abs(st.heading_error_deg) < 1.0 and m.frame_resets == 1
+
+
 # -- speech ---------------------------------------------------------------------------------------
 
 def test_speech_texts_and_priorities():
