@@ -278,9 +278,19 @@ class VoiceNode:
             self.counters["tts_errors"] += 1
             self.heartbeat.set("degraded", f"speech failed: {exc}")
             log.error("speech of %s failed: %s", item.request_id, exc)
+        except Exception as exc:  # an output's own error (PortAudioError, OSError of a full disk) or a bug:
+            # the utterance is still reported as not said (its source asks again) and the
+            # scheduler let go of it, else the same message was suppressed as "playing now"
+            error = f"{type(exc).__name__}: {exc}"
+            self.counters["tts_errors"] += 1
+            self.heartbeat.set("degraded", f"speech failed: {error}")
+            log.exception("speech of %s failed", item.request_id)
         finally:
             if stream is not None:
-                stream.close()
+                try:
+                    stream.close()
+                except Exception as exc:  # closing what failed: the play is already counted
+                    log.warning("speech of %s: closing the output: %s", item.request_id, exc)
         with self._cond:
             if self._current is pb:
                 self._current = None

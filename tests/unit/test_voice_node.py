@@ -279,3 +279,66 @@ def test_earcon_output_that_fails_is_opened_again():
     assert node.counters["loop_errors"] == 0, node.counters
     assert any(d.startswith(EARCON_FAILED) for d in details), details
     assert not node.heartbeat.detail.startswith(EARCON_FAILED)  # it works again
+
+
+def test_an_output_error_of_any_kind_is_a_dropped_utterance():
+    """A sink failing with its own exception (PortAudioError, OSError of a full disk), not a
+    DeviceError: the utterance is reported dropped (its source asks again), the scheduler lets
+    go of it (the same message again is not suppressed as 'playing now'), the heartbeat says so."""
+    from services.voice.backends import AudioSink, OutStream
+
+    class Failing(OutStream):
+        def _emit(self, frames):
+            raise RuntimeError("PortAudio: device unavailable")
+
+    class Working(OutStream):
+        def _emit(self, frames):
+            pass
+
+    class OnceFailingSink(AudioSink):
+        name = "flaky"
+
+        def __init__(self):
+            self.speech_streams = 0
+
+        def open(self, sample_rate, channels=1, label="speech"):
+            if label == "earcons":
+                return Working(sample_rate, channels, label, realtime=False)
+            self.speech_streams += 1
+            cls = Failing if self.speech_streams == 1 else Working
+            return cls(sample_rate, channels, label, realtime=False)
+
+    net = FakeNetwork()
+    bus, peer = FakeBus("wg0", net), FakeBus("wg0", net)
+    events = []
+    peer.subscribe("voice/event", lambda _k, m: events.append(m))
+    stop = StopFlag()
+    node = VoiceNode(bus, VoiceConfig(watched=[], cooldown_s=0.1), SilentBackend(rate_wpm=175), OnceFailingSink(),
+                     stop).start()
+    ticker = threading.Thread(target=run_forever, args=(stop, node.tick, 0.02), daemon=True)
+    ticker.start()
+
+    def wait(pred, timeout=10.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            found = [e for e in list(events) if pred(e)]
+            if found:
+                return found[0]
+            time.sleep(0.01)
+        raise AssertionError([(e.request_id, e.event, e.reason) for e in events])
+
+    def say(rid):
+        peer.publish("voice/request", SpeechRequest(header(0, "test"), rid, "Wait. Car from the right.", "high",
+                                                     "test", "crossroad:decision", 5.0, None, None, "test"))
+
+    try:
+        say("r1")
+        ev = wait(lambda e: e.request_id == "r1" and e.event == "dropped")
+        assert "PortAudio" in ev.reason
+        assert node.heartbeat.state == "degraded"
+        time.sleep(0.3)
+        say("r2")
+        wait(lambda e: e.request_id == "r2" and e.event == "started")
+    finally:
+        node.close()
+        stop.set()
