@@ -73,6 +73,8 @@ class OdometryNode:
         self._lock = threading.Lock()
         self.counters: Counter = Counter()
         self.last_frame_t = 0.0
+        self.last_pose_t = 0.0  # when a pose was last published (monotonic)
+        self.problem = ""  # why the last frame gave no pose ('' after a pose)
         self.seq = 0
         self.heartbeat = Heartbeat(bus, SERVICE, self._counters)
         self._thread: threading.Thread | None = None
@@ -104,10 +106,16 @@ class OdometryNode:
         c = dict(self.counters)
         c["frames_skipped"] = self.frames.overwritten
         c["imu_dropped"] = self.imu.dropped
-        if time.monotonic() - self.last_frame_t > FRAME_TIMEOUT_S:
+        now = time.monotonic()
+        if now - self.last_frame_t > FRAME_TIMEOUT_S:
             self.heartbeat.set("degraded", "no camera frames")
         elif self.info is None:
             self.heartbeat.set("degraded", "waiting for camera/front/info")
+        elif now - self.last_pose_t > FRAME_TIMEOUT_S:
+            # frames come but none gives a pose (each fails to decode, has the wrong size, or
+            # its processing raises): "ok" from the last pose would hide it
+            self.heartbeat.set("degraded", f"frames arrive but no pose for {now - self.last_pose_t:.1f} s: "
+                                           f"{self.problem or 'unknown'}"[:200])
         return c
 
     # -- callbacks (zenoh threads): cheap --------------------------------------------------
@@ -146,8 +154,9 @@ class OdometryNode:
         while not self.stop.is_set():
             try:
                 self.run_once(timeout_s=0.1)
-            except Exception:  # a bug on one frame must not kill the service: logged and counted
+            except Exception as exc:  # a bug on one frame must not kill the service: logged and counted
                 self.counters["errors"] += 1
+                self.problem = f"frame processing failed: {type(exc).__name__}: {exc}"
                 log.exception("odometry: frame processing failed")
 
     def _take_imu(self, batches: list[ImuBatch]) -> None:
@@ -197,10 +206,13 @@ class OdometryNode:
             depth = depth_m(depth_msg)
         except SchemaError as exc:
             self.counters["bad_frames"] += 1
+            self.problem = f"a frame does not decode: {exc}"
             log.error("odometry: dropped a frame that does not decode: %s", exc)
             return None
         if color.shape[:2] != (info.height, info.width) or depth.shape != (info.height, info.width):
             self.counters["bad_frames"] += 1
+            self.problem = (f"expected {info.width}x{info.height} colour and depth (camera info), got "
+                            f"{color.shape[:2]} and {depth.shape}")
             log.error("odometry: frame %d: expected %dx%d colour and depth (camera info), got %s and %s",
                       color_msg.header.seq, info.width, info.height, color.shape, depth.shape)
             return None
@@ -227,6 +239,7 @@ class OdometryNode:
                        se3.quat_from_R(T[:3, :3]), float(est.distance_m), float(est.heading_deg), est.method,
                        est.reason, float(est.confidence), est.valid, float(est.step_m), est.speed_mps)
         self.bus.publish("odometry/pose", msg)
+        self.last_pose_t, self.problem = time.monotonic(), ""
         if est.mask is not None:
             self.bus.publish("odometry/dynamic_mask",
                              mask_msg(header(color_msg.header.seq, "camera_front", stamp), est.mask, {"dynamic": 255},

@@ -178,3 +178,29 @@ def test_node_stops_waiting_for_an_imu_that_never_reaches_its_frames(frames):
     assert node.run_once() is not None
     assert node._imu_late_run == 0
     node.close()
+
+
+def test_heartbeat_says_degraded_when_frames_come_but_no_pose(frames):
+    """After good frames, frames that all fail (the wrong size for the camera info here) give no
+    pose: the heartbeat must not keep the last pose's "ok" (the crossroad relies on poses)."""
+    from services.odometry import node as node_mod
+
+    intr, imgs = frames
+    node, cam = _node_and_camera(intr)
+    for k, (c, d) in enumerate(imgs[:2]):
+        _publish_frame(cam, intr, k, c, d)
+        assert node.run_once() is not None
+    node._counters()
+    assert node.heartbeat.state == "ok"
+    c, d = imgs[2]
+    for k in range(2, 6):
+        _publish_frame(cam, intr, k, c[: intr.height // 2], d[: intr.height // 2])
+        assert node.run_once() is None
+    node.last_pose_t -= node_mod.FRAME_TIMEOUT_S + 0.1  # the last pose is that old now
+    node._counters()
+    assert node.heartbeat.state == "degraded"
+    assert "no pose" in node.heartbeat.detail and "expected 320x240" in node.heartbeat.detail
+    _publish_frame(cam, intr, 6, c, d)
+    assert node.run_once() is not None  # a good frame again: ok again
+    assert node.heartbeat.state == "ok"
+    node.close()
