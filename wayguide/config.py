@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import tomllib
 import typing
@@ -45,6 +46,15 @@ def read_file(path: Path | None) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path}: not valid TOML ({exc})") from None
 
+
+
+def _finite(where: str, number: float) -> float:
+    """A number from a file or the environment must be finite: ``nan`` compares false with
+    everything, so a threshold of nan switches its check off (a stale_s of nan never calls
+    frames stale); ``inf`` does the same to a "too old" test."""
+    if not math.isfinite(number):
+        raise ConfigError(f"{where}: expected a finite number, got {number!r}")
+    return number
 
 def _coerce(where: str, tp: Any, value: Any, from_env: bool) -> Any:
     origin = get_origin(tp)
@@ -88,12 +98,13 @@ def _coerce(where: str, tp: Any, value: Any, from_env: bool) -> Any:
     if tp is float:
         if from_env and isinstance(value, str):
             try:
-                return float(value)
+                number = float(value)
             except ValueError:
                 raise ConfigError(f"{where}: expected a number, got {value!r}") from None
+            return _finite(where, number)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
-        return float(value)
+        return _finite(where, float(value))
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where}: expected a string, got {value!r}")

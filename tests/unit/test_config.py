@@ -50,3 +50,24 @@ def test_bus_config_validation():
 def test_write_effective(tmp_path):
     out = write_effective(tmp_path / "r.config.json", {"demo": Demo()})
     assert json.loads(out.read_text())["demo"]["height_m"] == 1.6
+
+
+@pytest.mark.parametrize("raw", ["nan", "inf", "-inf", "NaN"])
+def test_a_threshold_of_nan_or_inf_is_refused(raw):
+    """nan compares false with everything: a stale_s of nan would never call frames stale (the
+    crossroad could then say CROSS on frozen data)."""
+    from services.crossroad.config import CrossroadConfig
+    from wayguide.config import load_section
+
+    with pytest.raises(ConfigError, match="finite"):
+        load_section(CrossroadConfig, "crossroad", None, env={"WAYGUIDE_CROSSROAD_STALE_S": raw})
+
+
+def test_a_nan_in_a_config_file_is_refused(tmp_path):
+    from services.crossroad.config import CrossroadConfig
+    from wayguide.config import load_section
+
+    p = tmp_path / "wayguide.toml"
+    p.write_text("[crossroad]\nstale_s = nan\n")
+    with pytest.raises(ConfigError, match="finite"):
+        load_section(CrossroadConfig, "crossroad", p)
