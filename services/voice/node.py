@@ -495,9 +495,12 @@ class VoiceNode:
                 failure = str(exc)
                 stream = self._close_quietly(stream)
                 self.stop.wait(EARCON_RETRY_S)
-            except Exception:  # earcons must keep going, speech is separate
+            except Exception as exc:  # earcons must keep going, speech is separate
                 self.counters["loop_errors"] += 1
-                log.exception("voice earcon loop")
+                self.heartbeat.set("degraded", f"{EARCON_FAILED}: {type(exc).__name__}: {exc}")
+                if repr(exc) != failure:
+                    log.exception("voice earcon loop")
+                failure = repr(exc)
                 stream = self._close_quietly(stream)
                 self.stop.wait(EARCON_RETRY_S)
         if stream is not None:
