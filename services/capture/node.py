@@ -50,7 +50,8 @@ CONTROL_INBOX = 64
 ERROR_LOG_EVERY = 100
 #: Identity: ImuBatch samples are published already rotated into the camera optical frame.
 IDENTITY_3X3 = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-#: A source failing this many reads in a row is closed and reopened (a stuck device).
+#: A source failing this many reads in a row is closed and reopened (a stuck device), and the
+#: heartbeat says so until a good read (about 5 s of failures with the backoff below).
 REOPEN_AFTER_FAILURES = 30
 #: Wait after the n-th consecutive failure: n times this, at most MAX_FAILURE_WAIT_S (no busy loop).
 FAILURE_BACKOFF_S = 0.01
@@ -117,6 +118,8 @@ class CaptureService:
         self._state_due = 0.0
         self._state_seq = 0
         self._imu_missing_logged = False
+        #: Bad front reads in a row that put the heartbeat in error (0: none); cleared by a good read.
+        self._bad_reads = 0
         self._error_counts: dict[str, int] = {}
         self._replay_errors_seen = 0
         #: The source's own counters (late frames skipped...), merged into the heartbeat.
@@ -203,6 +206,11 @@ class CaptureService:
             return
         status = self.cameras[cam]
         if status.enabled == msg.enable:
+            webcam = self.side_webcams.get(cam)
+            if msg.enable and webcam is not None and not webcam.alive:
+                log.warning("%s camera: enabled but its thread has ended (see the log); restarting it for %s",
+                            cam, who)
+                webcam.enable()
             self.count("control_applied")
             return
         if msg.enable:
@@ -361,6 +369,8 @@ class CaptureService:
     # -- loops ----------------------------------------------------------------------------------
     def on_source_state(self, state: str, detail: str) -> None:
         if state == "ok":
+            if self._bad_reads:
+                return  # reopened, but no good frame since: the bad reads still stand
             self.heartbeat.set("degraded" if self._imu_missing_logged else "ok",
                                "no IMU stream" if self._imu_missing_logged else "")
         else:
@@ -369,6 +379,22 @@ class CaptureService:
             with self._lock:
                 self.cameras["front"].last_error = detail
             self.publish_states(force=True)
+
+    def _read_failed(self, source: Reopener, failures: int, text: str) -> None:
+        """After the n-th failed read in a row: every REOPEN_AFTER_FAILURES, an error and a reopen."""
+        if failures % REOPEN_AFTER_FAILURES:
+            return
+        log.error("front camera: %d bad reads in a row; reopening %s", failures, source.name)
+        self.on_source_state("error", f"{failures} bad reads in a row: {text}")
+        self._bad_reads = failures
+        source.close()
+
+    def _read_ok(self) -> None:
+        """A good read after bad ones: the error they set is over."""
+        if self._bad_reads:
+            log.info("front camera: frames again after %d bad reads", self._bad_reads)
+            self._bad_reads = 0
+            self.on_source_state("ok", "frames again")
 
     def run_source(self, source: Reopener) -> str:
         """Publish until the stream ends, max_frames or stop; returns why it ended."""
@@ -386,21 +412,21 @@ class CaptureService:
                 self.count("frames_dropped")
                 self.count("frames_corrupt")
                 self.report_error("front", "read", str(exc))
+                self._read_failed(source, failures, str(exc))
                 self.stop.wait(min(FAILURE_BACKOFF_S * failures, MAX_FAILURE_WAIT_S))
                 continue
             except Exception as exc:  # an unexpected read failure is one dropped frame, never a crash
                 failures += 1
+                text = f"{type(exc).__name__}: {exc}"
                 self.count("frames_dropped")
-                self.report_error("front", "exception", f"{type(exc).__name__}: {exc}")
+                self.report_error("front", "exception", text)
                 log.debug("device read exception", exc_info=True)
-                if failures >= REOPEN_AFTER_FAILURES:
-                    log.error("front camera: %d bad reads in a row; reopening %s", failures, source.name)
-                    source.close()
-                    failures = 0
+                self._read_failed(source, failures, text)
                 self.stop.wait(min(FAILURE_BACKOFF_S * failures, MAX_FAILURE_WAIT_S))
                 continue
             if frame is None:
                 return "end" if not self.stop.is_set() else "stopped"
+            self._read_ok()
             if self.publish_frame(frame):
                 sent += 1
             if self.cfg.max_frames and sent >= self.cfg.max_frames:
@@ -485,8 +511,13 @@ class SideWebcam:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
+    @property
+    def alive(self) -> bool:
+        """True while the thread that publishes the camera's frames runs."""
+        return self._thread is not None and self._thread.is_alive()
+
     def enable(self) -> None:
-        if self._thread is not None and self._thread.is_alive():
+        if self.alive:
             return
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"capture-{self.camera}", daemon=True)

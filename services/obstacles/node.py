@@ -3,9 +3,9 @@
 Subscribes ``camera/front/{depth,info,imu}``, ``odometry/pose`` (the distance walked since a
 drop-off's edge went below the view; without it a brisk pace is assumed: motion.py) and ``color``
 when ``--overlay-dir`` is given;
-publishes ``obstacles/hazards`` (Obstacles, every depth frame), ``obstacles/labels`` (MaskImage,
-when ``publish_labels``), ``voice/request`` (SpeechRequest) and ``obstacles/health``; liveliness
-token ``obstacles``. Zenoh callbacks only hand data over (Latest for frames, Inbox for IMU); one
+publishes ``obstacles/hazards`` (Obstacles, every depth frame; status ``no_depth`` every
+NO_DEPTH_REPEAT_S while none comes), ``obstacles/labels`` (MaskImage, when ``publish_labels``),
+``voice/request`` (SpeechRequest) and ``obstacles/health``; liveliness token ``obstacles``. Zenoh callbacks only hand data over (Latest for frames, Inbox for IMU); one
 worker thread does the work, so a slow frame never blocks the transport.
 
 Calibration: the per-user height is loaded at start; ``--calibrate`` takes the next frames where
@@ -54,6 +54,16 @@ OVERLAY_EVERY = 30
 CALIBRATION_SAVE_PERIOD_S = 30.0
 #: --calibrate: give up after this many frames without a good looking-down frame.
 CALIBRATION_MAX_FRAMES = 300
+#: No depth frame for this long (several frames at 30 Hz: not one late frame) means the camera
+#: stopped or its payloads cannot be decoded: "no depth" is published, never silence (the voice's
+#: hazard tone goes stale without Obstacles and the user would hear "clear").
+NO_DEPTH_AFTER_S = 1.0
+#: While there is no depth, the no-depth Obstacles go out this often (the voice's hazard_stale_s).
+NO_DEPTH_REPEAT_S = 0.5
+#: ... but not before this long after the service started without any frame yet: the camera's
+#: own start (a RealSense takes 2-5 s) and the stack's start order are not a fault (the voice's
+#: watchdog has the same startup grace for services that never come up).
+NO_DEPTH_STARTUP_S = 10.0
 
 
 class ObstaclesNode:
@@ -86,10 +96,13 @@ class ObstaclesNode:
         self.last_color = None
         self.seq = 0
         self.counters = {"frames": 0, "published": 0, "speech": 0, "errors": 0, "no_info": 0, "imu_batches": 0,
-                         "poses": 0}
+                         "poses": 0, "no_depth": 0}
+        self._last_depth_s = time.monotonic()  # when the last depth frame was taken (start: none yet)
+        self._no_depth_due_s = 0.0  # when the next no-depth message is due while there is none
         self._last_save = 0.0
         self.online = cal.OnlineCalibration(self.height_m, cfg.default_camera_height_m(), cfg.refresh_calibration)
         self.calibration_note = ""  # said in the heartbeat while the measured floor disagrees
+        self.save_note = ""  # said in the heartbeat while the calibration store cannot be written
         self._dirty = False
         self.heartbeat = Heartbeat(bus, SERVICE, lambda: dict(self.counters))
 
@@ -140,6 +153,7 @@ class ObstaclesNode:
     def step(self, msg: DepthImage) -> None:
         """Process one depth frame: publish Obstacles (always), labels, speech."""
         self.drain_imu()
+        self._last_depth_s, self._no_depth_due_s = time.monotonic(), 0.0
         self.counters["frames"] += 1
         hdr = header(self.seq, "camera_front", msg.header.stamp_ns)
         self.seq += 1
@@ -175,8 +189,8 @@ class ObstaclesNode:
             self.bus.publish("voice/request", req)
             self.counters["speech"] += 1
         self._refresh(res, det)
-        state = "ok" if res.status == "ok" and not self.calibration_note else "degraded"
-        detail = "; ".join(x for x in (res.detail, self.calibration_note) if x)
+        state = "ok" if res.status == "ok" and not self.calibration_note and not self.save_note else "degraded"
+        detail = "; ".join(x for x in (res.detail, self.calibration_note, self.save_note) if x)
         self.heartbeat.set(state, detail if state != "ok" else "")
         self._overlay(res)
 
@@ -184,12 +198,12 @@ class ObstaclesNode:
         self.calib_frames += 1
         result = cal.calibrate_looking_down(depth, det.intr, att.up if att.valid else None)
         if result.ok:
-            stored = self.store.store_result(self.cfg.user, result)
-            log.info("calibrated %r: camera height %.3f m (%s)", self.cfg.user, stored.camera_height_m, result.method)
-            self.height_m, self.calibrated, self.calibrating = stored.camera_height_m, True, False
-            det.set_height(stored.camera_height_m, True)
-            self.online = cal.OnlineCalibration(stored.camera_height_m, stored.camera_height_m,
-                                                self.cfg.refresh_calibration)
+            height_m = float(result.camera_height_m)
+            self._save(self.store.store_result, self.cfg.user, result)
+            log.info("calibrated %r: camera height %.3f m (%s)", self.cfg.user, height_m, result.method)
+            self.height_m, self.calibrated, self.calibrating = height_m, True, False
+            det.set_height(height_m, True)
+            self.online = cal.OnlineCalibration(height_m, height_m, self.cfg.refresh_calibration)
         elif self.calib_frames % 30 == 1:
             log.info("calibration: %s", result.reason)
         if self.calibrating and self.calib_frames >= CALIBRATION_MAX_FRAMES:
@@ -218,9 +232,9 @@ class ObstaclesNode:
             log.log(logging.WARNING if ev.kind == "replaced" else logging.INFO, "calibration of %r: %s",
                     self.cfg.user, ev.message)
             prev = self.store.load(self.cfg.user)
-            self.store.save(cal.UserCalibration(self.cfg.user, round(ev.height_m, 4),
-                                                "walking_fit" if ev.kind == "adopted" else "replaced_by_floor",
-                                                time.time(), (prev.samples if prev else 0) + 1))
+            self._save(self.store.save, cal.UserCalibration(
+                self.cfg.user, round(ev.height_m, 4), "walking_fit" if ev.kind == "adopted" else "replaced_by_floor",
+                time.time(), (prev.samples if prev else 0) + 1))
             return
         self._dirty = True
         now = time.monotonic()
@@ -228,8 +242,23 @@ class ObstaclesNode:
             self._last_save = now
             self._dirty = False
             prev = self.store.load(self.cfg.user)
-            self.store.save(cal.UserCalibration(self.cfg.user, round(self.online.height_m, 4), "refresh", time.time(),
-                                                (prev.samples if prev else 0) + 1))
+            self._save(self.store.save, cal.UserCalibration(self.cfg.user, round(self.online.height_m, 4), "refresh",
+                                                            time.time(), (prev.samples if prev else 0) + 1))
+
+    def _save(self, write, *args) -> None:
+        """One write to the calibration store. Storage that cannot be written (read-only, full) loses
+        no frame: the height stays in memory, the first failure is logged and the heartbeat says so."""
+        try:
+            write(*args)
+        except OSError as exc:
+            if not self.save_note:
+                log.error("calibration of %r not saved (%s): the height is kept until the service stops",
+                          self.cfg.user, exc)
+            self.save_note = "calibration not saved"
+            return
+        if self.save_note:
+            log.info("calibration of %r saved again", self.cfg.user)
+        self.save_note = ""
 
     def _overlay(self, res) -> None:
         if self.overlay_dir is None:
@@ -243,11 +272,31 @@ class ObstaclesNode:
         if self.last_color is not None and self.counters["frames"] % OVERLAY_EVERY == 1:
             write_overlay(self.last_color, res, self.overlay_dir / f"obstacles_{self.counters['frames']:06d}.png")
 
+    def check_depth(self, now_s: float) -> None:
+        """Between frames: no depth for NO_DEPTH_AFTER_S is published as such (status no_depth,
+        never "clear") every NO_DEPTH_REPEAT_S and said in the heartbeat; a depth frame ends it."""
+        since_s = now_s - self._last_depth_s
+        if since_s < NO_DEPTH_AFTER_S or now_s < self._no_depth_due_s:
+            return
+        if self._no_depth_due_s == 0.0:
+            log.warning("obstacles: no depth frame for %.1f s: publishing no_depth until depth returns", since_s)
+        self._no_depth_due_s = now_s + NO_DEPTH_REPEAT_S
+        hdr = header(self.seq, "camera_front")
+        self.seq += 1
+        h = self.height_m or self.cfg.default_camera_height_m()
+        self.bus.publish("obstacles/hazards", no_frame_message(self.cfg, hdr, "no_depth",
+                                                               f"no depth frame for {since_s:.1f} s", h))
+        self.counters["no_depth"] += 1
+        self.heartbeat.set("degraded", f"no depth frame for over {NO_DEPTH_AFTER_S:.0f} s")
+
     def run(self, stop: StopFlag) -> None:
+        # the first report of no depth comes NO_DEPTH_STARTUP_S after the start if no frame came
+        self._last_depth_s = time.monotonic() + NO_DEPTH_STARTUP_S - NO_DEPTH_AFTER_S
         while not stop.is_set():
             msg = self.depth_box.take(FRAME_WAIT_S)
             if msg is None:
                 self.drain_imu()
+                self.check_depth(time.monotonic())
                 continue
             try:
                 self.step(msg)

@@ -91,6 +91,36 @@ def test_imu_gyro_newer_than_accel_waits_then_holds_when_accel_stalls():
     assert len(out) == MAX_GYRO_WAITING + 1 and out[0][1] == pytest.approx((0.0, -9.8, 0.0))
 
 
+def test_imu_gyro_far_from_any_accel_is_dropped_and_counted_not_paired_with_frozen_gravity():
+    from services.capture.sources.imu import ACCEL_GAP_TOLERANCE_NS
+
+    ms = 1_000_000
+    p = ImuPairer()
+    p.add_accel(0, (0.0, -9.8, 0.0))
+    p.add_accel(4 * ms, (0.0, -9.8, 0.0))
+    p.take()
+    # the accelerometer stops; the gyro goes on at 200 Hz for a second
+    stamps = [5 * ms * k for k in range(1, 201)]
+    for t in stamps:
+        p.add_gyro(t, (0.0, 0.0, 0.1))
+    out = p.take()
+    assert [s[0] for s in out] == [t for t in stamps if t - 4 * ms <= ACCEL_GAP_TOLERANCE_NS]
+    assert p.stats()["accel_gaps"] == len(stamps) - len(out) > 0
+
+
+def test_imu_buffers_stay_bounded_while_one_stream_is_silent():
+    p = ImuPairer()
+    for k in range(1000):  # no accel ever: gyro samples wait for the first, but not all of them
+        p.add_gyro(k * 5_000_000, (0.0, 0.0, 0.0))
+        assert p.take() == []
+    assert len(p._gyro) <= MAX_GYRO_WAITING and p.stats()["accel_gaps"] == 1000 - MAX_GYRO_WAITING
+    q = ImuPairer()
+    for k in range(1000):  # no gyro: the accel history is trimmed too
+        q.add_accel(k * 4_000_000, (0.0, -9.8, 0.0))
+        assert q.take() == []
+    assert len(q._accel) <= 4
+
+
 def test_imu_rotation_into_camera_frame():
     # IMU x forward, y left, z up -> camera x right, y down, z forward
     rot = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], float)

@@ -293,3 +293,69 @@ def test_replay_restamp_moves_every_stamp_to_now_and_keeps_the_spacing(tmp_path)
             assert [b - a for a, b in zip(stamps, stamps[1:])] == [b - a for a, b in zip(src_stamps, src_stamps[1:])]
     # a payload that is not msgpack (a corrupt frame) is forwarded unchanged
     assert restamp_payload(b"\x00garbage", lambda s: s + 1) == b"\x00garbage"
+
+
+def test_frame_errors_every_read_reopen_the_device_and_put_the_heartbeat_in_error(monkeypatch):
+    # a camera whose every frameset lacks depth: reopened like a stuck one, and said (not "ok")
+    import services.capture.node as node
+
+    monkeypatch.setattr(node, "FAILURE_BACKOFF_S", 0.0)
+    svc, bus, wire, _ = make_service()
+    svc.start()
+    states = []
+
+    class NoDepth(ListSource):
+        opens = 0
+
+        def open(self):
+            NoDepth.opens += 1
+
+        def read(self):
+            frame = super().read()
+            if frame is not None:
+                states.append(svc.heartbeat.state)  # the state while this read's error stood
+            return frame
+
+    bad = [FrameError("realsense: frameset without colour or depth")] * node.REOPEN_AFTER_FAILURES
+    r = Reopener(NoDepth(bad + [frame(0), frame(1)]), 0.1, svc.stop, svc.on_source_state)
+    assert svc.run_source(r) == "end"
+    assert NoDepth.opens == 2  # reopened after the bad reads
+    assert states[0] == "error"  # still in error after the reopen, until a good frame
+    front = [s for s in wire.msgs("camera/state") if s.camera == "front"]
+    assert any(f"{node.REOPEN_AFTER_FAILURES} bad reads in a row: realsense: frameset without colour or depth"
+               in s.last_error for s in front)
+    assert svc.counter_snapshot()["device_errors"] == 1
+    assert svc.heartbeat.state == "ok" and len(wire.msgs("front/color")) == 2  # back to ok with frames
+
+
+def test_a_side_camera_whose_thread_died_is_restarted_by_the_next_enable(caplog):
+    from services.capture.node import SideWebcam
+    from wayguide.errors import DeviceError
+
+    svc, bus, wire, _ = make_service()
+    svc.start()
+
+    class Dying(Source):
+        name = "dying"
+        reopenable = False  # a DeviceError ends the thread (not retried by the Reopener)
+        opens = 0
+
+        def open(self):
+            Dying.opens += 1
+
+        def read(self):
+            if Dying.opens == 1:
+                raise DeviceError("webcam gone")
+            return None  # the restarted thread: the end of the stream
+
+    cam = SideWebcam(svc, "left", Dying())
+    svc.side_webcams["left"] = cam
+    svc.apply_control(control("left", True))
+    cam._thread.join(timeout=3.0)
+    assert not cam.alive and svc.cameras["left"].enabled
+    with caplog.at_level(logging.WARNING):
+        svc.apply_control(control("left", True))  # the crossing assistant asks again
+    cam._thread.join(timeout=3.0)
+    assert Dying.opens == 2  # started again
+    assert any("restarting" in r.getMessage() for r in caplog.records)
+    svc.close()

@@ -187,3 +187,74 @@ def test_walking_up_to_a_kerb_with_odometry_says_stop_at_the_kerb(rig):
     urgent = [r for r in got["voice/request"] if r.priority == "urgent" and r.key == "obstacles:ahead:drop_off"]
     assert urgent and urgent[-1].text.startswith("Stop. Step down ahead")
     assert urgent[-1].magnitude <= node.cfg.urgent_distance_m
+
+
+def test_calibration_storage_that_cannot_be_written_loses_no_frame(tmp_path, monkeypatch, caplog):
+    # read-only or full storage: the measured height is used, calibrating ends, the heartbeat says so
+    import errno
+
+    net = FakeNetwork()
+    bus, feeder = FakeBus("wg0", net), FakeBus("wg0", net)
+    got = []
+    feeder.subscribe("obstacles/hazards", lambda k, m: got.append(m))
+    node = ObstaclesNode(bus, ObstaclesConfig(calibration_dir=str(tmp_path), user="gil"), calibrate=True)
+    node.start()
+
+    def read_only(_cal):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(node.store, "save", read_only)
+    T = camera_pose(0, 0, 1.58, 0, 85, 1)
+    with caplog.at_level("ERROR"):
+        feed(node, feeder, render_depth(Scene(), T), T, 0)
+        feed(node, feeder, render_depth(Scene(), T), T, 1)
+        node._save(node.store.save, None)  # a later save failing too is not logged again
+    assert len(got) == 2  # both frames published
+    assert node.calibrated and not node.calibrating and node.height_m == pytest.approx(1.58, abs=0.01)
+    assert node.heartbeat.state == "degraded" and "calibration not saved" in node.heartbeat.detail
+    assert sum("not saved" in r.getMessage() for r in caplog.records) == 1
+    node.stop()
+
+
+def test_no_depth_for_a_while_is_published_as_no_depth_never_silence(rig):
+    # the camera stops: silence would let the voice's hazard tone go stale (heard as "clear")
+    from services.obstacles.node import NO_DEPTH_AFTER_S, NO_DEPTH_REPEAT_S
+
+    node, feeder, got = rig
+    T = camera_pose(0, 0, 1.6, 0, 35, 0)
+    feed(node, feeder, render_depth(Scene(), T), T, 0)
+    assert got["obstacles/hazards"][-1].status == "ok" and node.heartbeat.state == "ok"
+    n, t0 = len(got["obstacles/hazards"]), node._last_depth_s
+    node.check_depth(t0 + 0.5 * NO_DEPTH_AFTER_S)
+    assert len(got["obstacles/hazards"]) == n  # one late frame is not "no depth"
+    for dt in (0.0, 0.5 * NO_DEPTH_REPEAT_S, NO_DEPTH_REPEAT_S):
+        node.check_depth(t0 + NO_DEPTH_AFTER_S + dt)
+    late = got["obstacles/hazards"][n:]
+    assert len(late) == 2  # every NO_DEPTH_REPEAT_S, not every idle wake-up
+    assert all(m.status == "no_depth" and not m.floor_visible and m.clear_ahead_m is None for m in late)
+    assert node.heartbeat.state == "degraded" and "no depth frame" in node.heartbeat.detail
+    feed(node, feeder, render_depth(Scene(), T), T, 1)  # depth is back
+    assert got["obstacles/hazards"][-1].status == "ok" and node.heartbeat.state == "ok"
+
+
+def test_the_worker_publishes_no_depth_while_no_frame_comes(rig, monkeypatch):
+    import threading
+    import time
+
+    import services.obstacles.node as mod
+    from wayguide.node import StopFlag
+
+    monkeypatch.setattr(mod, "FRAME_WAIT_S", 0.01)
+    monkeypatch.setattr(mod, "NO_DEPTH_AFTER_S", 0.05)
+    monkeypatch.setattr(mod, "NO_DEPTH_REPEAT_S", 0.02)
+    monkeypatch.setattr(mod, "NO_DEPTH_STARTUP_S", 0.1)
+    node, feeder, got = rig
+    stop = StopFlag()
+    worker = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    worker.start()
+    deadline = time.monotonic() + 5.0
+    while not got["obstacles/hazards"] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    stop.set()
+    worker.join(timeout=2.0)
+    assert got["obstacles/hazards"] and got["obstacles/hazards"][0].status == "no_depth"

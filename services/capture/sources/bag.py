@@ -300,7 +300,7 @@ class BagSource(Source):
         return _SKIPPED if frame is None else frame
 
     def stats(self) -> dict[str, int]:
-        return {"late_skipped": self.late_skipped, "drain_errors": self.drain_errors}
+        return {"late_skipped": self.late_skipped, "drain_errors": self.drain_errors, **self.pairer.stats()}
 
     def _make(self, ts_ms: float, color: np.ndarray | None, depth: np.ndarray | None) -> Frame | None:
         stamp_ns = self.stamps(ts_ms)

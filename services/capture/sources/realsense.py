@@ -4,7 +4,9 @@ accelerometer + gyroscope read from the motion sensor directly and batched per f
 Colour/depth go through an ``rs.pipeline`` (framesets, hardware-synchronised); the motion sensor
 is opened on its own ``rs.frame_queue`` (the pipeline hands over one motion sample per frameset and
 drops the rest). Motion data are rotated from the IMU frame into the colour optical frame with the
-device extrinsics. A disconnect surfaces as DeviceError and the Reopener reopens with backoff.
+device extrinsics. A disconnect surfaces as DeviceError and the Reopener reopens with backoff;
+a motion sensor that fails to start is logged and the camera goes on without the IMU (colour and
+depth are what obstacle detection needs).
 
 ``playback_file`` runs the same pipeline code on a recording (how it is tested without a camera);
 motion then comes from the framesets.
@@ -76,12 +78,24 @@ class RealSenseSource(Source):
         except RuntimeError as exc:
             self._pipe = None
             raise DeviceError(f"realsense: cannot start colour+depth {self.width}x{self.height}@{self.fps} ({exc})") from None
+        # the pipeline runs from here: a failure setting it up must stop it (a running pipeline
+        # holds the camera, and every reopen would then find it busy)
+        try:
+            self._set_up(rs, profile)
+        except DeviceError:
+            self.close()
+            raise
+        except RuntimeError as exc:  # what librealsense raises for a device failure
+            self.close()
+            raise DeviceError(f"realsense: colour+depth started but setting it up failed ({exc})") from None
+
+    def _set_up(self, rs, profile) -> None:
+        """Streams, intrinsics, depth units and the IMU of a started pipeline."""
         device = profile.get_device()
         self._align = rs.align(rs.stream.color)
         streams = {s.stream_type(): s for s in profile.get_streams()}
         color = streams.get(rs.stream.color)
         if color is None or rs.stream.depth not in streams:
-            self.close()
             raise DeviceError(f"realsense: expected colour and depth streams, got {sorted(map(str, streams))}")
         self.intrinsics = {"front": intrinsics_of(color)}
         depth_sensor = device.first_depth_sensor()
@@ -102,6 +116,16 @@ class RealSenseSource(Source):
                  self.depth_units_m, "on" if self.has_imu else "off")
 
     def _open_motion(self, rs, device, color_profile) -> None:
+        """Start the motion sensor; one that fails leaves no IMU, and colour and depth go on."""
+        try:
+            self._start_motion(rs, device, color_profile)
+        except RuntimeError as exc:  # what librealsense raises (e.g. a motion module failure)
+            log.error("realsense: the motion sensor failed to start (%s): going on without the IMU", exc)
+            self._close_motion()
+            self.has_imu = False
+            self.pairer = ImuPairer()
+
+    def _start_motion(self, rs, device, color_profile) -> None:
         sensors = [s for s in device.query_sensors() if s.is_motion_sensor()]
         if not sensors:
             log.warning("realsense: this camera has no motion sensor (a D455 has one)")
@@ -124,12 +148,16 @@ class RealSenseSource(Source):
         rot, how = imu_rotation({**chosen, rs.stream.color: color_profile}, rs)
         self.pairer = ImuPairer(rot)
         self._motion_queue = rs.frame_queue(MOTION_QUEUE, True)
+        self._motion_sensor = sensor  # before open/start: a failure in either is closed by _close_motion
         sensor.open(list(chosen.values()))
         sensor.start(self._motion_queue)
-        self._motion_sensor = sensor
         self.has_imu = True
         log.info("realsense: accel %d Hz, gyro %d Hz, rotation from %s", chosen[rs.stream.accel].fps(),
                  chosen[rs.stream.gyro].fps(), how)
+
+    def stats(self) -> dict[str, int]:
+        """Counters for the heartbeat (gyro samples dropped for want of accel, since the last open)."""
+        return self.pairer.stats()
 
     def _add_motion(self, f) -> None:
         rs = self.rs
@@ -196,15 +224,19 @@ class RealSenseSource(Source):
         self._seq += 1
         return frame
 
-    def close(self) -> None:
+    def _close_motion(self) -> None:
+        """Stop and close the motion sensor only (one never started or opened raises: logged)."""
         if self._motion_sensor is not None:
             for op in (self._motion_sensor.stop, self._motion_sensor.close):
                 try:
                     op()
                 except RuntimeError as exc:
                     log.debug("realsense motion %s: %s", op.__name__, exc)
-            self._motion_sensor = None
-            self._motion_queue = None
+        self._motion_sensor = None
+        self._motion_queue = None
+
+    def close(self) -> None:
+        self._close_motion()
         if self._pipe is not None:
             try:
                 self._pipe.stop()
