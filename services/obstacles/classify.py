@@ -34,6 +34,11 @@ BIN_M = 0.15
 #: (added in quadrature): nothing where the depth fit saw the floor, a lot where the plane is the
 #: IMU prior alone (2 deg of attitude error is 7 cm at 2 m).
 PLANE_SIGMA_K = 2.0
+#: Forward along the floor is the optical axis's floor projection; when that projection is
+#: shorter than this (the axis within 30 deg of straight down, sin 30 = 0.5: pitch >= 60 deg)
+#: image-up is mixed in, fully when straight down, so forward stays defined. Walking pitches
+#: (10-40 deg) stay well below it, so there roll no longer swings the corridor sideways.
+LOOK_DOWN_AXIS_HORIZ = 0.5
 
 
 def downsample_depth(depth_m: np.ndarray, step: int) -> np.ndarray:
@@ -97,10 +102,17 @@ class Geometry:
 def floor_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Forward and right unit vectors along the floor, in the camera frame.
 
-    Forward is the camera's z and image-up (-y) projected on the floor: it stays defined when
-    the user looks straight down (then the top of the image is forward).
+    Forward is the camera's optical axis (z) projected on the floor: the heading, whatever the
+    head's roll (image-up mixed in always swung the "ahead" corridor sideways with roll: 15 deg
+    of roll at 10 deg pitch put a pole 3 m straight ahead out of it). Only when looking nearly
+    straight down, where the axis's floor projection shrinks to nothing, is image-up (-y) mixed
+    in (weight rising from 0 at LOOK_DOWN_AXIS_HORIZ to 1 straight down), so forward stays
+    defined (then the top of the image is forward).
     """
-    v = np.array([0.0, -1.0, 1.0])
+    z = np.array([0.0, 0.0, 1.0])
+    z_h = np.linalg.norm(z - (z @ up) * up)  # length of the optical axis's floor projection
+    w = float(np.clip((LOOK_DOWN_AXIS_HORIZ - z_h) / LOOK_DOWN_AXIS_HORIZ, 0.0, 1.0))
+    v = z + w * np.array([0.0, -1.0, 0.0])
     fwd = v - (v @ up) * up
     fwd /= np.linalg.norm(fwd)
     right = np.cross(fwd, up)
@@ -147,7 +159,12 @@ def classify(geo: Geometry, cfg) -> np.ndarray:
     h, tol = geo.height_m, geo.tol_m
     head = cfg.user_height_m + cfg.head_margin_m
     floor = v & (np.abs(h) <= tol)
-    drop = v & (h < -tol) & (geo.d_up < 0)
+    # Ground read deeper than max_range_m where the floor should be (d_up < 0: the ray meets the
+    # floor) is lower ground, not "other": a 1.5-3 m drop (loading dock, platform edge,
+    # stairwell) seen 2-3 m ahead reads 5 m or more. Only for drop-offs: the depth itself is not
+    # trusted there for anything raised.
+    beyond = geo.depth_m > cfg.max_range_m
+    drop = (v | beyond) & (h < -tol) & (geo.d_up < 0)
     raised = v & (h > tol) & (h <= head)
     labels[floor] = FLOOR
     labels[drop] = DROP_OFF

@@ -295,17 +295,28 @@ class ObstacleDetector:
             # prior's uncertainty, classify.geometry).
             cands = [c for c in cands if c.kind != "drop_off"]
             lf = self.last_fit
-            if lf is not None and lf.height_disagrees and lf.plane.height_m > self.camera_height_m:
+            lower = lf is not None and lf.plane is not None and lf.height_disagrees \
+                and lf.plane.height_m > self.camera_height_m
+            if lf is not None and (lf.plane is None or lower):
                 # The ground in view is lower than the floor: a drop-off seen ahead a moment ago
                 # has gone below the view as the user walked up to it (looking 10-16 deg down the
                 # lowest image row meets the ground 1.4-1.7 m ahead). Keep warning for a while.
+                # Also when the fit found no floor-like ground at all (lf.plane None): the lower
+                # ground of a deep step (1 m, a platform edge) lies outside the fit's band around
+                # the prior, so it is not "lower ground seen" but no ground seen, and the edge
+                # walked up to is no less there.
                 held = self._held_drop(stamp_ns, _bottom_of_view_m(geo, cfg, plane.height_m))
                 if held is not None:
                     cands.append(held)
                     flags.append("step down ahead, its edge below the view")
         hazards = self.tracker.update(cands, stamp_ns)
         if floor_visible:
-            clear = round(min([clear] + [h.distance_m for h in hazards if h.sector == "ahead"]), 3)
+            # Not past a hazard ahead, nor past a gap of no depth in the corridor seen this frame
+            # (an "unknown" candidate, before its track is raised): the floor beyond it is seen,
+            # the gap itself is not.
+            stops = [h.distance_m for h in hazards if h.sector == "ahead"]
+            stops += [c.distance_m for c in cands if c.sector == "ahead" and c.kind == "unknown"]
+            clear = round(min([clear] + stops), 3)
         if imu_state != "ok":
             status = imu_state
         elif not floor_visible:

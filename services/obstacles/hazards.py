@@ -35,6 +35,14 @@ CLUSTER_WINDOW_M = 0.3
 FRONT_DEPTH_M = 0.5
 #: Unknown ahead is judged on the corridor up to this distance.
 UNKNOWN_RANGE_M = 3.0
+#: ... and also per band of this depth along the corridor: the near floor has many more cells
+#: than the far (at 20 deg pitch the 0-1 m floor is most of the 0-3 m corridor), so a gap of no
+#: depth at 2 m (a black or glass obstacle, a hole) is a small share of the whole corridor. Half
+#: a metre is a stride's fraction, the depth of a box or a kerb, and still many cells at 3 m.
+UNKNOWN_BAND_M = 0.5
+#: A band is judged only with at least this many times ``min_hazard_cells`` corridor cells (as
+#: the whole corridor): a band of a few cells (the far end, a high pitch) is a noisy share.
+UNKNOWN_MIN_CELLS_FACTOR = 10
 #: Kinds grouped into one track.
 GROUP = {"obstacle": "raised", "wall": "raised", "overhang": "raised", "drop_off": "drop", "unknown": "unknown"}
 #: Order of precedence when two kinds are at the same distance (the more dangerous first).
@@ -180,22 +188,47 @@ def _sector_of(lateral_m: np.ndarray, cfg) -> dict[str, np.ndarray]:
 
 
 def _unknown_ahead(geo: Geometry, labels: np.ndarray, cfg, plane_h: float) -> Candidate | None:
-    """Most of the corridor floor within UNKNOWN_RANGE_M has no depth: glass, black, too close."""
+    """The corridor floor within UNKNOWN_RANGE_M has no depth: glass, black, a hole, too close.
+
+    Unknown when more than ``unknown_max_invalid_share`` of the corridor floor cells has no depth,
+    or of those within one UNKNOWN_BAND_M band of distance (bands of fewer than
+    UNKNOWN_MIN_CELLS_FACTOR x ``min_hazard_cells`` cells skipped); the nearest such band is
+    reported, at the 5th percentile of the distance of its and the band before's unknown cells
+    (the gap may begin there). Per band because the near floor has many more cells than the far:
+    a gap of no depth at 2 m is not "clear" because the floor at the feet was seen.
+    """
     below = geo.d_up < 0
     with np.errstate(divide="ignore", invalid="ignore"):
         z_floor = np.where(below, plane_h / -geo.d_up, 0.0)  # depth of each ray's floor crossing
     f = geo.d_fw * z_floor
     la = geo.d_rt * z_floor
-    corridor = below & (np.abs(la) <= cfg.corridor_width_m / 2) & (np.hypot(f, la) <= UNKNOWN_RANGE_M) & (f > 0)
+    dist = np.hypot(f, la)
+    corridor = below & (np.abs(la) <= cfg.corridor_width_m / 2) & (dist <= UNKNOWN_RANGE_M) & (f > 0)
     n = int(corridor.sum())
-    if n < 10 * cfg.min_hazard_cells:
+    min_cells = UNKNOWN_MIN_CELLS_FACTOR * cfg.min_hazard_cells
+    if n < min_cells:
         return None
     unknown = corridor & (labels == UNKNOWN)
     share = float(unknown.sum()) / n
-    if share <= cfg.unknown_max_invalid_share:
-        return None
-    d = float(np.percentile(np.hypot(f, la)[unknown], 5))
-    return Candidate("ahead", "unknown", d, 0.0, 0.0, int(unknown.sum()), round(share, 3))
+    if share > cfg.unknown_max_invalid_share:
+        d = float(np.percentile(dist[unknown], 5))
+        return Candidate("ahead", "unknown", d, 0.0, 0.0, int(unknown.sum()), round(share, 3))
+    for lo in np.arange(0.0, UNKNOWN_RANGE_M, UNKNOWN_BAND_M):
+        band = corridor & (dist >= lo) & (dist < lo + UNKNOWN_BAND_M)
+        nb = int(band.sum())
+        if nb < min_cells:
+            continue
+        ub = band & unknown
+        sb = float(ub.sum()) / nb
+        if sb > cfg.unknown_max_invalid_share:
+            # Where the gap begins may lie in the band before, its share there under the limit:
+            # a 0.5 m wide black box at 2.0 m is 56 % of the 2.0-2.5 m band (its shadow widens
+            # behind it), so the distance is taken over the unknown cells from the band before
+            # on (said nearer, never past the thing's front).
+            gap = unknown & (dist >= lo - UNKNOWN_BAND_M) & (dist < lo + UNKNOWN_BAND_M)
+            d = float(np.percentile(dist[gap], 5))
+            return Candidate("ahead", "unknown", d, 0.0, 0.0, int(ub.sum()), round(sb, 3))
+    return None
 
 
 # ------------------------------------------------------------------------------------------
