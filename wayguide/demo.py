@@ -2,7 +2,9 @@
 
 By default it simulates a walk to a crossing (or uses ``--recording``), replays it through
 capture, runs odometry, obstacles, crossroad and voice, and prints what the user would hear.
-``--camera realsense`` runs the real D455 instead of a recording.
+``--camera realsense`` runs the real D455 instead of a recording. A ``--recording`` that is not a
+file is an error up front; capture failing (a damaged recording) or a service stopping during
+the walk is named with its log in the summary and in one error line, and the demo exits 1.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import threading
 import time
 from pathlib import Path
 
-from wayguide.errors import WayguideError
+from wayguide.errors import RecordingError, WayguideError
 from wayguide.logs import setup_logging
 from wayguide.node import StopFlag, entry_point
 
@@ -123,6 +125,18 @@ def start_height_m(recording: Path) -> float | None:
     return None
 
 
+def exited(procs: dict[str, subprocess.Popen], logs: Path) -> list[dict]:
+    """What failed, each with its exit code and log: a service that has exited (services run until
+    stopped), capture if it exited with a non-zero code."""
+    out = []
+    for name, p in procs.items():
+        rc = p.poll()
+        if rc is None or (name == "capture" and rc == 0):
+            continue
+        out.append({"process": name, "exit_code": rc, "log": str(logs / f"{name}.log")})
+    return out
+
+
 def stop_all(procs: dict[str, subprocess.Popen]) -> None:
     for p in procs.values():
         if p.poll() is None:
@@ -156,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from wayguide.bus import BusConfig, ZenohBus
 
+    if args.recording and not Path(args.recording).is_file():
+        raise RecordingError(f"demo: --recording: expected an existing MCAP file, got {args.recording!r}")
     out_dir = (ROOT / args.out) if not os.path.isabs(args.out) else Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = out_dir / "logs"
@@ -218,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         "crossroad": ["crossroad", *crossroad_extra],
     }
     procs: dict[str, subprocess.Popen] = {}
+    failures: list[dict] = []
     try:
         for name in SERVICES:
             procs[name] = spawn(service_args[name] + bus_args, logs, name,
@@ -232,13 +249,20 @@ def main(argv: list[str] | None = None) -> int:
         print("all services up; the walk starts. What the user hears:", flush=True)
         printer.t0 = time.monotonic()
         procs["capture"] = spawn(capture_args + bus_args, logs, "capture")
+        told: set[str] = set()
         while not stop.wait(0.2):
             if procs["capture"].poll() is not None:
+                failures = exited(procs, logs)  # now: a Ctrl-C during the drain must not hide them
                 stop.wait(DRAIN_S)
                 break
             for name in SERVICES:
-                if procs[name].poll() is not None:
+                if procs[name].poll() is not None and name not in told:
+                    told.add(name)
                     print(f"!! {name} stopped (exit {procs[name].returncode}); see {logs / (name + '.log')}", flush=True)
+        # what ended on its own, before stop_all ends the rest; not after a Ctrl-C (it reaches
+        # the services too, so their exits are then no failure)
+        if not stop.is_set():
+            failures = exited(procs, logs)
     finally:
         stop_all(procs)
         bus.close()
@@ -246,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = {"recording": str(recording) if recording else None, "spoken": [e["text"] for e in printer.events if e["event"] == "started"],
                "not_spoken": [f"{e['event']}: {e['text']} ({e.get('reason', '')})" for e in printer.events
                               if e["event"] in ("expired", "dropped", "suppressed")],
-               "decisions": printer.decisions}
+               "decisions": printer.decisions, "failures": failures}
     if printer.last_pose is not None:
         summary["distance_walked_m"] = round(printer.last_pose.distance_m, 2)
         print(f"odometry: walked {printer.last_pose.distance_m:.1f} m, heading {printer.last_pose.heading_deg:.0f} deg")
@@ -256,4 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     (out_dir / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"crossing decisions in order: {' -> '.join(printer.decisions) or 'none'}")
     print(f"summary: {out_dir / 'demo_summary.json'}; logs: {logs}")
+    if failures:  # one line naming each (entry_point prints it; exit 1)
+        raise WayguideError("demo: " + "; ".join(
+            f"{f['process']} exited with {f['exit_code']} (see {f['log']})" for f in failures))
     return 0

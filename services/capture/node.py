@@ -15,6 +15,9 @@ is logged and counted. SIGTERM/SIGINT stop the devices and flush.
 
 A file source ends the process at the end of the file (exit 0) unless ``--loop`` or ``--hold``;
 a file that cannot be opened is one error line and exit 1; a live device is reopened with backoff.
+A truncated or damaged recording is replayed up to the damage, then the heartbeat says "error"
+(so a ``--hold`` on it fails the healthcheck) and the process ends with one error line and exit 1
+(with ``--hold``: once stopped; a ``--loop`` stopped by a signal was stopped, not failed: exit 0).
 
 :class:`CaptureService` holds the logic and is driven with a FakeBus in unit tests; :func:`main`
 only parses flags and wires the real bus.
@@ -494,6 +497,15 @@ class CaptureService:
             self.report_error("front", "recording", text, dropped=False)
             self.heartbeat.set("degraded", "recording truncated or damaged")
 
+    def end_of_stream(self) -> None:
+        """The file has ended: the heartbeat says so, without hiding an error or a damaged recording."""
+        if self.heartbeat.state == "error":
+            return  # nothing readable, or a failed source: that is still what the heartbeat must say
+        if self._replay_errors_seen:
+            self.heartbeat.set("error", "end of stream; recording truncated or damaged")
+        else:
+            self.heartbeat.set("degraded", "end of stream")
+
     def idle(self, until_stop: bool) -> None:
         """After the end of a file: keep serving control, state and heartbeat until stopped."""
         while until_stop and not self.stop.wait(IDLE_S):
@@ -667,6 +679,7 @@ def main(argv: list[str] | None = None) -> int:
                         service, cam, WebcamSource(spec, cam, cfg.width, cfg.height, cfg.webcam_hfov_deg,
                                                    cfg.realtime, cfg.loop, stop.event))
         why = "stopped"
+        damaged = ""  # why the recording could not be replayed to its end
         try:
             service.start()
             if cfg.start_delay_s > 0:
@@ -675,11 +688,12 @@ def main(argv: list[str] | None = None) -> int:
                 replay_source.open()
                 try:
                     why = service.run_replay(replay_source, cfg.speed if cfg.realtime else 0.0)
-                except RecordingError as exc:  # nothing readable at all
+                except RecordingError as exc:  # nothing readable at all (report_error logs it)
                     service.report_error("front", "recording", str(exc), dropped=False)
                     service.heartbeat.set("error", str(exc))
-                    log.error("%s", exc)
+                    damaged = str(exc)
                     why = "end"
+                damaged = damaged or (replay_source.errors[0] if replay_source.errors else "")
             else:
                 reopener = Reopener(source, cfg.reconnect_max_backoff_s, stop.event, service.on_source_state)
                 try:
@@ -688,12 +702,14 @@ def main(argv: list[str] | None = None) -> int:
                     reopener.close()
             log.info("capture: %s (%s)", why, ", ".join(f"{k}={v}" for k, v in service.counter_snapshot().items() if v))
             if why == "end":
-                service.heartbeat.set("degraded", "end of stream")
+                service.end_of_stream()
                 service.publish_states(force=True)
             service.idle(until_stop=cfg.hold and why == "end")
         finally:
             service.close()
             bus.close()
+        if damaged and why != "stopped":
+            raise RecordingError(f"capture: {damaged}")
         return 0
 
     return run(argv)

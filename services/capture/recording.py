@@ -6,6 +6,12 @@ metadata); payloads are our msgpack bytes, stored byte for byte (message encodin
 
 A truncated or damaged file is read up to the damage: the error is logged with how many
 messages were recovered, and replay goes on with what it has (nothing already read is lost).
+
+Writing: a write that fails (disk full, the card pulled) ends the recording. The writer keeps
+what reached the file, ignores later messages, counts what was lost and says so once; ``close``
+then raises one :class:`RecordingError`, so no caller takes a file with a gap for a complete
+one. ``wayguide record`` also counts the images missing by sequence number (live, the bus drops
+images under congestion).
 """
 
 from __future__ import annotations
@@ -36,6 +42,10 @@ CHUNK_COMPRESSION = CompressionType.LZ4
 #: 4 MiB chunks: a few frames each, so a truncated file loses at most a few frames.
 CHUNK_SIZE_BYTES = 4 * 1024 * 1024
 PROFILE = "wayguide"
+#: Metadata record written at the end of a recording (what ``wayguide record`` saw: sequence gaps).
+SUMMARY_METADATA = "wayguide.summary"
+#: Log the first sequence gap of a key, then one in this many (a slow recorder must not flood the log).
+GAP_LOG_EVERY = 100
 
 
 @dataclass
@@ -46,7 +56,12 @@ class Recorded:
 
 
 class RecordingWriter:
-    """Append raw payloads by key. Thread-safe; ``close`` flushes the summary."""
+    """Append raw payloads by key. Thread-safe; ``close`` flushes the summary.
+
+    ``count``: messages in the recording so far (after a failed write: those that reached the
+    file before it). ``failed``: why writing stopped ("" while all is well); from then on
+    messages are ignored and counted in ``lost`` (with those of the chunk the failure lost).
+    """
 
     def __init__(self, path: str | os.PathLike, metadata: dict[str, str] | None = None):
         self.path = Path(path)
@@ -55,15 +70,27 @@ class RecordingWriter:
             self._fh = open(self.path, "wb")
         except OSError as exc:
             raise RecordingError(f"recording {self.path}: cannot write ({exc})") from None
-        self._writer = Writer(self._fh, chunk_size=CHUNK_SIZE_BYTES, compression=CHUNK_COMPRESSION)
-        self._writer.start(profile=PROFILE, library="wayguide")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._lock = threading.Lock()
         self.count = 0
+        self.lost = 0
+        self.failed = ""
+        #: Messages, and the file offset, up to the last chunk known to be in the file.
+        self._saved = 0
+        self._saved_offset = 0
         self._closed = False
-        if metadata:
-            self._writer.add_metadata("wayguide", {k: str(v) for k, v in metadata.items()})
+        self._writer = Writer(self._fh, chunk_size=CHUNK_SIZE_BYTES, compression=CHUNK_COMPRESSION)
+        try:
+            self._writer.start(profile=PROFILE, library="wayguide")
+            if metadata:
+                self._writer.add_metadata("wayguide", {k: str(v) for k, v in metadata.items()})
+            self._fh.flush()
+        except OSError as exc:
+            self._closed = True
+            self._discard_tail()
+            raise RecordingError(f"recording {self.path}: cannot write ({exc})") from None
+        self._saved_offset = self._fh.tell()
 
     def _channel(self, key: str, schema_name: str) -> int:
         channel = self._channels.get(key)
@@ -76,6 +103,22 @@ class RecordingWriter:
             self._channels[key] = channel
         return channel
 
+    def _chunk_written(self, messages: int) -> None:
+        """The mcap Writer wrote a chunk (the file grew), holding the first ``messages``: pushed
+        to the OS now (a full disk shows here, not in a later write), they are saved. The
+        caller holds the lock."""
+        self._fh.flush()
+        self._saved = messages
+        self._saved_offset = self._fh.tell()
+
+    def _fail(self, exc: OSError) -> None:
+        """A write failed: keep what is saved, count the rest as lost. Caller holds the lock."""
+        self.failed = f"{type(exc).__name__}: {exc}"
+        self.lost += self.count - self._saved
+        self.count = self._saved
+        log.error("recording %s: write failed (%s); %d messages saved, the recording ends here",
+                  self.path, self.failed, self._saved)
+
     def write(self, key: str, payload: bytes, log_time_ns: int | None = None) -> None:
         try:
             schema_name = topic_for_key(key).schema.SCHEMA
@@ -85,25 +128,74 @@ class RecordingWriter:
         with self._lock:
             if self._closed:
                 return
-            channel = self._channel(key, schema_name)
-            self._writer.add_message(channel_id=channel, log_time=t, data=bytes(payload), publish_time=t,
-                                     sequence=self.count)
-            self.count += 1
+            if self.failed:
+                self.lost += 1
+                return
+            sequence = self.count
+            self.count += 1  # taken: saved with its chunk, or lost with it
+            try:
+                # the Writer cuts a chunk (and writes it) once it is full, in either call
+                before = self._fh.tell()
+                channel = self._channel(key, schema_name)
+                if self._fh.tell() != before:  # a chunk of the earlier messages
+                    self._chunk_written(sequence)
+                before = self._fh.tell()
+                self._writer.add_message(channel_id=channel, log_time=t, data=bytes(payload), publish_time=t,
+                                         sequence=sequence)
+                if self._fh.tell() != before:  # a chunk ending with this one
+                    self._chunk_written(self.count)
+            except OSError as exc:
+                self._fail(exc)
 
-    def close(self) -> None:
+    def close(self, metadata: dict[str, str] | None = None) -> None:
+        """Finish the file (``metadata``: a last metadata record, e.g. what the recorder saw).
+
+        After a failed write the file is cut back to the last saved chunk (a truncated recording
+        that reads back exactly ``count`` messages) and one RecordingError is raised; a second
+        ``close`` does nothing.
+        """
         with self._lock:
             if self._closed:
                 return
             self._closed = True
-            self._writer.finish()
-            self._fh.close()
+            if not self.failed:
+                try:
+                    if metadata:
+                        self._writer.add_metadata(SUMMARY_METADATA, {k: str(v) for k, v in metadata.items()})
+                    self._writer.finish()
+                    self._fh.close()
+                except OSError as exc:
+                    self._fail(exc)
+            if self.failed:
+                self._discard_tail()
+        if self.failed:
+            raise RecordingError(f"recording {self.path}: write failed ({self.failed}); kept the first "
+                                 f"{self.count} messages, lost {self.lost}")
         log.info("recording %s: %d messages written", self.path, self.count)
+
+    def _discard_tail(self) -> None:
+        """After a failure: close the file and cut it after the last saved chunk. Caller holds the lock."""
+        try:
+            self._fh.close()  # its buffer may not be writable either; the file is closed all the same
+        except OSError as exc:
+            log.debug("recording %s: closing after the failure: %s", self.path, exc)
+        try:
+            os.truncate(self.path, self._saved_offset)
+        except OSError as exc:
+            log.warning("recording %s: could not cut the partial chunk off (%s); it reads as damaged there",
+                        self.path, exc)
 
     def __enter__(self) -> "RecordingWriter":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        try:
+            self.close()
+        except RecordingError as err:  # the exception in flight is the one to see; this one is logged
+            log.error("%s", err)
 
 
 def read_recording(path: str | os.PathLike, on_error: Callable[[str], None] | None = None) -> Iterator[Recorded]:
@@ -155,6 +247,61 @@ def first_stamp_ns(payload: bytes) -> int | None:
         return None
     stamp = (body.get("header") or {}).get("stamp_ns") if isinstance(body, dict) else None
     return stamp if isinstance(stamp, int) else None
+
+
+def header_seq(payload: bytes) -> int | None:
+    """The header sequence number of a message payload, or None (not msgpack, or no header)."""
+    try:
+        body = msgpack.unpackb(payload, raw=False)
+    except Exception:  # noqa: BLE001 - a corrupt payload has no sequence number; it is recorded as is
+        return None
+    seq = (body.get("header") or {}).get("seq") if isinstance(body, dict) else None
+    return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
+
+
+class SeqGaps:
+    """Messages missing from the sequence numbers of the keys the bus may drop (images, dropped
+    under congestion live: a slow recorder loses frames without anyone saying so).
+
+    Only those keys: others' numbers are not one per message by design (camera info repeats its
+    frame's number, services number the frames they took). A number that goes back (the
+    publisher restarted, a replay looped) starts the count of that key again.
+    """
+
+    def __init__(self) -> None:
+        self._last: dict[str, int] = {}
+        self.by_key: dict[str, int] = {}
+        self._gaps_seen = 0
+        self._lock = threading.Lock()  # zenoh may call back from several threads
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.by_key.values())
+
+    def observe(self, key: str, payload: bytes) -> int:
+        """Messages missing before this one on its key (0: none, or a key not watched)."""
+        from wayguide.bus import qos_for_key
+
+        if not qos_for_key(key).drop:
+            return 0
+        seq = header_seq(payload)
+        if seq is None:
+            return 0
+        with self._lock:
+            last = self._last.get(key)
+            self._last[key] = seq
+            if last is None or seq <= last + 1:
+                return 0
+            missing = seq - last - 1
+            self.by_key[key] = self.by_key.get(key, 0) + missing
+            self._gaps_seen += 1
+            tell = self._gaps_seen == 1 or self._gaps_seen % GAP_LOG_EVERY == 0
+            total = sum(self.by_key.values())
+        if tell:
+            log.warning("record: %d message(s) missing on %s (seq %d -> %d; dropped under congestion, the "
+                        "recorder too slow?); %d missing in all so far", missing, key, last, seq, total)
+        return missing
 
 
 def _shift_stamps(value, map_ns: Callable[[int], int]):
@@ -252,10 +399,12 @@ def main_record(argv: list[str] | None = None) -> int:
         exprs = [t if t.startswith("wayguide/") else f"wayguide/{cfg.device}/{t}" for t in (args.topic or ["**"])]
         writer = RecordingWriter(args.output, {"device": cfg.device, "topics": json.dumps(exprs)})
         write_effective(effective_path_for(args.output), {"bus": cfg, "record": vars(args)})
+        gaps = SeqGaps()
 
         def on_raw(key: str, payload: bytes) -> None:
             if key.endswith("/alive"):
                 return
+            gaps.observe(key, payload)
             writer.write(key, payload)
             if args.count and writer.count >= args.count:
                 stop.set()
@@ -267,12 +416,16 @@ def main_record(argv: list[str] | None = None) -> int:
         deadline = time.monotonic() + args.duration if args.duration > 0 else None
         try:
             while not stop.wait(0.1):
+                if writer.failed:  # disk full: the writer kept what it could; the error comes from close
+                    break
                 if deadline and time.monotonic() >= deadline:
                     break
         finally:
             bus.close()
-            writer.close()
-        print(f"recorded {writer.count} messages to {args.output}")
+            # raises the one RecordingError of a failed write (entry_point prints it, exit 1)
+            writer.close({"seq_gaps": gaps.total, "seq_gaps_by_key": json.dumps(gaps.by_key, sort_keys=True)})
+        gap_note = f"; {gaps.total} missing by sequence number (see the log)" if gaps.total else ""
+        print(f"recorded {writer.count} messages to {args.output}{gap_note}")
         return 0
 
     return run(argv)
@@ -288,11 +441,15 @@ def main_replay(argv: list[str] | None = None) -> int:
         parser.add_argument("--speed", type=float, default=1.0, help="1 = recorded timing, 0 = as fast as possible")
         parser.add_argument("--wait-s", type=float, default=1.0, help="wait this long for subscribers before sending")
         args, _cfg, stop, bus = _start_cli(parser, argv)
+        errors: list[str] = []
         try:
             stop.wait(args.wait_s)
-            n = replay(args.recording, bus.put_raw, speed=args.speed, stop=stop.event)
+            n = replay(args.recording, bus.put_raw, speed=args.speed, stop=stop.event, on_error=errors.append)
         finally:
             bus.close()
+        if errors:  # played up to the damage (logged with its detail); the run did not replay it all
+            raise RecordingError(f"replay: {args.recording} is truncated or damaged; replayed the {n} "
+                                 "messages before the damage")
         print(f"replayed {n} messages from {args.recording}")
         return 0
 

@@ -205,14 +205,20 @@ def max_gap(ts: list[float], t0: float, t1: float) -> float:
     return max(b - a for a, b in zip(inside, inside[1:]))
 
 
-def finish(stack, obs, feeder, walk: Walk, tail_s: float = 3.0, marks: dict[str, float] | None = None) -> list[dict]:
+def finish(stack, obs, feeder, walk: Walk, tail_s: float = 3.0, marks: dict[str, float] | None = None,
+           damaged: bool = False) -> list[dict]:
     """Wait for the feeder, then return what the observer recorded; ``marks`` (name -> time.time()
-    of what the test did: a cut, a restore) go into the kept jsonl, for a post-mortem."""
+    of what the test did: a cut, a restore) go into the kept jsonl, for a post-mortem.
+    ``damaged``: the recording is cut, so the feeder (capture's replay) must end with exit 1 and
+    say so in one line, after playing what was whole."""
     rc = wait_exit(feeder, walk.span_s * 3 + PLAY_PREP_S + 60)
     for copy in stack.recordings.glob("*.mcap"):  # restamped copies are hundreds of MB
         copy.unlink()
     log = feeder.logs().decode(errors="replace")
-    assert rc == 0, f"the feeder failed ({rc}): {log[-1500:]}"
+    if damaged:
+        assert rc == 1 and "truncated or damaged" in log, f"a damaged recording must end in exit 1 ({rc}): {log[-1500:]}"
+    else:
+        assert rc == 0, f"the feeder failed ({rc}): {log[-1500:]}"
     time.sleep(tail_s)
     lines = observed(obs)
     obs.stop(timeout=3)
@@ -380,7 +386,7 @@ def test_corrupt_frames_and_truncated_recording(services, walk):
     obs, feeder, _ = play(stack, walk, "walk-corrupt.mcap", corrupt_every=5)
     lines = finish(stack, obs, feeder, walk)
     obs2, feeder2, _ = play(stack, walk, "walk-truncated.mcap", truncate_at=0.6)
-    lines2 = finish(stack, obs2, feeder2, walk)
+    lines2 = finish(stack, obs2, feeder2, walk, damaged=True)
     assert times(lines2, "/sim/truth"), "the truncated recording must be played up to the damage"
 
     errors = survived_bad_input(stack, watched, before, lines)
