@@ -438,10 +438,9 @@ class CaptureService:
 
     def run_replay(self, replay_source, speed: float) -> str:
         """Forward recorded payloads byte for byte (or restamped to now), side cameras only while enabled."""
-        from services.capture.recording import first_stamp_ns, restamp_payload
+        from services.capture.recording import ReplayClock, first_stamp_ns, restamp_payload
 
-        t0_log = None
-        t0_wall = time.monotonic()
+        clock = ReplayClock(speed)
         front_frames = 0
         last_loop = 0
         stamp_map = None  # restamp: recorded stamp -> now, at the replay's speed
@@ -449,14 +448,15 @@ class CaptureService:
             if self.stop.is_set():
                 return "stopped"
             if replay_source.loops != last_loop:
-                last_loop, t0_log, stamp_map = replay_source.loops, None, None
+                last_loop, stamp_map = replay_source.loops, None
+                clock.restart()
             self.apply_controls()
-            if speed > 0:
-                if t0_log is None:
-                    t0_log, t0_wall = item.log_time_ns, time.monotonic()
-                delay = t0_wall + (item.log_time_ns - t0_log) / 1e9 / speed - time.monotonic()
-                if delay > 0 and self.stop.wait(delay):
-                    return "stopped"
+            jumps = clock.jumps
+            delay = clock.delay_s(item.log_time_ns, time.monotonic())
+            if clock.jumps != jumps:
+                self.count("replay_clock_jumps")
+            if delay > 0 and self.stop.wait(delay):
+                return "stopped"
             cam = item.camera
             if cam in SIDES and not self.cameras[cam].enabled:
                 self.side_available.setdefault(cam, "replay")

@@ -73,6 +73,9 @@ class RecordingWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._lock = threading.Lock()
+        # log times: the wall clock at the start, then a monotonic clock (an NTP step while
+        # recording would otherwise put a jump into the file that a replay waits out)
+        self._t0_wall_ns, self._t0_mono_ns = time.time_ns(), time.monotonic_ns()
         self.count = 0
         self.lost = 0
         self.failed = ""
@@ -124,7 +127,7 @@ class RecordingWriter:
             schema_name = topic_for_key(key).schema.SCHEMA
         except SchemaError:
             schema_name = peek_schema(payload)[0] or "unknown"
-        t = time.time_ns() if log_time_ns is None else int(log_time_ns)
+        t = self._t0_wall_ns + (time.monotonic_ns() - self._t0_mono_ns) if log_time_ns is None else int(log_time_ns)
         with self._lock:
             if self._closed:
                 return
@@ -330,6 +333,48 @@ def restamp_payload(payload: bytes, map_ns: Callable[[int], int]) -> bytes:
     return msgpack.packb(_shift_stamps(body, map_ns), use_bin_type=True)
 
 
+#: A step of the recorded log time larger than this between two messages is no pause (a
+#: recording holds tens of messages a second) but the recorder's clock stepped (NTP after boot,
+#: in recordings made before the log time was monotonic): the replay goes on at once instead of
+#: waiting it out (an hour's step stalled it for an hour, silently).
+MAX_LOG_GAP_S = 5.0
+#: ... and a step back by more than this (messages of different keys come milliseconds out of
+#: order): then the rest would go as fast as possible; the pacing starts again from there.
+MAX_LOG_BACK_S = 1.0
+
+
+class ReplayClock:
+    """The pacing of a replay: how long to wait before a message of recorded ``log_time_ns``,
+    at ``speed`` (0: never). A jump of the recorded clock (MAX_LOG_GAP_S forward, MAX_LOG_BACK_S
+    back) starts the pacing again from that message, logged and counted in ``jumps``."""
+
+    def __init__(self, speed: float) -> None:
+        self.speed = speed
+        self.jumps = 0
+        self._t0_log_ns: int | None = None
+        self._t0_s = 0.0
+        self._prev_ns: int | None = None
+
+    def restart(self) -> None:
+        """A new pass (a loop): pacing from the next message."""
+        self._t0_log_ns = self._prev_ns = None
+
+    def delay_s(self, log_time_ns: int, now_s: float) -> float:
+        if self.speed <= 0:
+            return 0.0
+        if self._prev_ns is not None:
+            step_s = (log_time_ns - self._prev_ns) / 1e9
+            if step_s > MAX_LOG_GAP_S or step_s < -MAX_LOG_BACK_S:
+                self.jumps += 1
+                log.warning("replay: the recorded clock jumps by %+.1f s between two messages (a clock step "
+                            "while recording): replaying on from there", step_s)
+                self._t0_log_ns = None
+        self._prev_ns = log_time_ns
+        if self._t0_log_ns is None:
+            self._t0_log_ns, self._t0_s = log_time_ns, now_s
+        return self._t0_s + (log_time_ns - self._t0_log_ns) / 1e9 / self.speed - now_s
+
+
 def replay(
     path: str | os.PathLike,
     put: Callable[[str, bytes], None],
@@ -340,18 +385,14 @@ def replay(
 ) -> int:
     """Put every message of a recording, in order. ``speed`` 1 = recorded timing, 0 = as fast as possible."""
     sent = 0
-    t0_log = None
-    t0_wall = time.monotonic()
+    clock = ReplayClock(speed)
     for rec in read_recording(path, on_error=on_error):
         if stop is not None and stop.is_set():
             break
         if keys is not None and not keys(rec.key):
             continue
         if speed > 0:
-            if t0_log is None:
-                t0_log = rec.log_time_ns
-            due = t0_wall + (rec.log_time_ns - t0_log) / 1e9 / speed
-            delay = due - time.monotonic()
+            delay = clock.delay_s(rec.log_time_ns, time.monotonic())
             if delay > 0:
                 if stop is not None:
                     if stop.wait(delay):

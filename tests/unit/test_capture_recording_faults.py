@@ -246,3 +246,40 @@ def test_record_counts_sequence_gaps_and_stores_them(fake_world, tmp_path, capsy
     meta = read_metadata(out)
     assert meta["seq_gaps"] == "2" and KEY in meta["seq_gaps_by_key"]
     assert sum(1 for _ in read_recording(out)) == len(sent)
+
+
+def test_replay_clock_goes_on_over_a_jump_of_the_recorded_clock():
+    """A clock step while recording (NTP after boot) put an hour between two messages: the
+    replay waited it out, silently. A jump forward (or far back) restarts the pacing."""
+    from services.capture.recording import MAX_LOG_GAP_S, ReplayClock
+
+    c = ReplayClock(1.0)
+    t = 100.0
+    assert c.delay_s(0, t) == 0.0
+    assert c.delay_s(50_000_000, t) == pytest.approx(0.05)  # normal pacing
+    assert c.delay_s(int(3600e9), t) == pytest.approx(0.0) and c.jumps == 1  # an hour on: at once
+    assert c.delay_s(int(3600e9) + 100_000_000, t) == pytest.approx(0.1)  # paced again from there
+    assert c.delay_s(int(3590e9), t) == pytest.approx(0.0) and c.jumps == 2  # 10 s back: again
+    assert c.delay_s(int((3590 + MAX_LOG_GAP_S - 1) * 1e9), t) == pytest.approx(MAX_LOG_GAP_S - 1)  # a pause
+    assert ReplayClock(0.0).delay_s(int(1e12), t) == 0.0
+
+
+def test_replay_of_a_recording_with_a_clock_step_sends_everything_in_time(tmp_path):
+    from services.capture.recording import replay
+
+    path = tmp_path / "jump.mcap"
+    w = RecordingWriter(path)
+    for i in range(20):
+        t_ns = i * 10_000_000 + (int(3600e9) if i >= 10 else 0)
+        w.write("wayguide/wg0/sim/truth_raw", b"x" * 8, log_time_ns=t_ns)
+    w.close()
+    got = []
+    stop = threading.Event()
+    timer = threading.Timer(3.0, stop.set)
+    timer.start()
+    t0 = time.monotonic()
+    try:
+        n = replay(path, lambda k, p: got.append(k), speed=1.0, stop=stop)
+    finally:
+        timer.cancel()
+    assert n == 20 and len(got) == 20 and time.monotonic() - t0 < 3.0
