@@ -384,13 +384,19 @@ class CaptureService:
             self.publish_states(force=True)
 
     def _read_failed(self, source: Reopener, failures: int, text: str) -> None:
-        """After the n-th failed read in a row: every REOPEN_AFTER_FAILURES, an error and a reopen."""
+        """After the n-th failed read in a row: every REOPEN_AFTER_FAILURES, an error, and a reopen
+        of a device (a file is not reopened: that would start it again from its beginning, and a
+        recording with a long run of bad frames would then replay forever)."""
         if failures % REOPEN_AFTER_FAILURES:
             return
-        log.error("front camera: %d bad reads in a row; reopening %s", failures, source.name)
         self.on_source_state("error", f"{failures} bad reads in a row: {text}")
         self._bad_reads = failures
-        source.close()
+        if getattr(source.source, "reopenable", True):
+            log.error("front camera: %d bad reads in a row; reopening %s", failures, source.name)
+            source.close()
+        else:
+            log.error("front camera: %d bad reads in a row from %s (a file: read on, not reopened)",
+                      failures, source.name)
 
     def _read_ok(self) -> None:
         """A good read after bad ones: the error they set is over."""

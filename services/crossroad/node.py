@@ -351,8 +351,8 @@ class CrossroadNode:
             self.counters["speech"] += 1
         state = "ok" if self.pipe.detector_ok and not out.degraded else "degraded"
         # The decision only (its reason changes every few frames and the heartbeat logs changes).
-        detail = out.decision if state == "ok" else "; ".join(
-            x for x in (self.pipe.detector_error if not self.pipe.detector_ok else "", out.degraded) if x)
+        # while crossing, out.degraded already names a failed detector (pipeline._crossing_blind)
+        detail = out.decision if state == "ok" else (out.degraded or self.pipe.detector_error)
         self.heartbeat.set(state, detail)
 
     def run(self, stop: StopFlag) -> None:

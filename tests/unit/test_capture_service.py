@@ -359,3 +359,26 @@ def test_a_side_camera_whose_thread_died_is_restarted_by_the_next_enable(caplog)
     assert Dying.opens == 2  # started again
     assert any("restarting" in r.getMessage() for r in caplog.records)
     svc.close()
+
+
+def test_a_file_with_a_long_run_of_bad_frames_is_read_on_not_reopened(monkeypatch):
+    """A file source is not reopened after bad reads (that would start it again from its
+    beginning and replay forever); the heartbeat still says error, the file is read to its end."""
+    import services.capture.node as node
+
+    monkeypatch.setattr(node, "FAILURE_BACKOFF_S", 0.0)
+    svc, bus, wire, _ = make_service()
+    svc.start()
+
+    class BadFile(ListSource):
+        reopenable = False
+        opens = 0
+
+        def open(self):
+            BadFile.opens += 1
+
+    bad = [FrameError("frame of the wrong size")] * (2 * node.REOPEN_AFTER_FAILURES)
+    r = Reopener(BadFile(bad + [frame(0)]), 0.1, svc.stop, svc.on_source_state)
+    assert svc.run_source(r) == "end"
+    assert BadFile.opens == 1
+    assert len(wire.msgs("front/color")) == 1  # read on to the good frame after them
