@@ -242,23 +242,24 @@ STAMP_FIELDS = ("stamp_ns", "true_stamp_ns")
 STAMP_LIST_FIELDS = ("stamps_ns",)
 
 
-def first_stamp_ns(payload: bytes) -> int | None:
-    """The header stamp of a message payload, or None (not msgpack, or no header)."""
+def _header_field(payload: bytes, name: str):
+    """Field ``name`` of a message payload's header, or None (not msgpack, or no header)."""
     try:
         body = msgpack.unpackb(payload, raw=False)
-    except Exception:  # noqa: BLE001 - a corrupt payload simply has no stamp; it is replayed as is
+    except Exception:  # noqa: BLE001 - a corrupt payload has no header; it is replayed / recorded as is
         return None
-    stamp = (body.get("header") or {}).get("stamp_ns") if isinstance(body, dict) else None
+    return (body.get("header") or {}).get(name) if isinstance(body, dict) else None
+
+
+def first_stamp_ns(payload: bytes) -> int | None:
+    """The header stamp of a message payload, or None (not msgpack, or no header)."""
+    stamp = _header_field(payload, "stamp_ns")
     return stamp if isinstance(stamp, int) else None
 
 
 def header_seq(payload: bytes) -> int | None:
     """The header sequence number of a message payload, or None (not msgpack, or no header)."""
-    try:
-        body = msgpack.unpackb(payload, raw=False)
-    except Exception:  # noqa: BLE001 - a corrupt payload has no sequence number; it is recorded as is
-        return None
-    seq = (body.get("header") or {}).get("seq") if isinstance(body, dict) else None
+    seq = _header_field(payload, "seq")
     return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
 
 
@@ -273,6 +274,7 @@ class SeqGaps:
 
     def __init__(self) -> None:
         self._last: dict[str, int] = {}
+        self._watched: dict[str, bool] = {}  # key -> whether the bus may drop it (its QoS, once)
         self.by_key: dict[str, int] = {}
         self._gaps_seen = 0
         self._lock = threading.Lock()  # zenoh may call back from several threads
@@ -284,9 +286,12 @@ class SeqGaps:
 
     def observe(self, key: str, payload: bytes) -> int:
         """Messages missing before this one on its key (0: none, or a key not watched)."""
-        from wayguide.bus import qos_for_key
+        watched = self._watched.get(key)
+        if watched is None:
+            from wayguide.bus import qos_for_key
 
-        if not qos_for_key(key).drop:
+            watched = self._watched[key] = qos_for_key(key).drop
+        if not watched:
             return 0
         seq = header_seq(payload)
         if seq is None:

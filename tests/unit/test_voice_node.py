@@ -6,7 +6,7 @@ import time
 import pytest
 
 from schemas.messages import CrossingState, Hazard, Obstacles, ServiceHealth, SpeechRequest
-from services.voice.backends import NullSink, SilentBackend
+from services.voice.backends import AudioSink, NullSink, OutStream, SilentBackend
 from services.voice.config import VoiceConfig
 from services.voice.node import VoiceNode
 from wayguide.bus import FakeBus, FakeNetwork
@@ -56,6 +56,39 @@ class Harness:
     def close(self):
         self.node.close()
         self.stop.set()
+
+
+class _QuietStream(OutStream):
+    def _emit(self, frames):
+        pass
+
+
+class _FailingStream(OutStream):
+    error: Exception
+
+    def _emit(self, frames):
+        raise self.error
+
+
+class FirstFailsSink(AudioSink):
+    """A sink whose first stream of ``label`` raises ``error`` on every write; every other stream
+    takes the audio. ``streams``: the streams opened, by label, in order."""
+
+    name = "flaky"
+
+    def __init__(self, label: str, error: Exception):
+        self.label, self.error = label, error
+        self.streams: dict[str, list] = {}
+
+    def open(self, sample_rate, channels=1, label="speech"):
+        kind = "earcons" if label == "earcons" else "speech"
+        opened = self.streams.setdefault(kind, [])
+        failing = kind == self.label and not opened
+        s = (_FailingStream if failing else _QuietStream)(sample_rate, channels, label, realtime=False)
+        if failing:
+            s.error = self.error
+        opened.append(s)
+        return s
 
 
 @pytest.fixture
@@ -236,34 +269,12 @@ def test_espeak_trailing_silence_is_not_played(tmp_path):
 def test_earcon_output_that_fails_is_opened_again():
     """aplay dying (or the device going away) mid-tone must not silence the earcons for good: the
     broken stream is dropped, a new one opened, and meanwhile the service says it is degraded."""
-    from services.voice.backends import AudioSink, OutStream
     from services.voice.node import EARCON_FAILED
     from wayguide.errors import DeviceError
 
-    class Broken(OutStream):
-        def _emit(self, frames):
-            raise DeviceError("aplay exited (1) while playing")
-
-    class Working(OutStream):
-        def _emit(self, frames):
-            pass
-
-    class FlakySink(AudioSink):
-        name = "flaky"
-
-        def __init__(self):
-            self.earcon_streams = []
-
-        def open(self, sample_rate, channels=1, label="speech"):
-            cls = Broken if label == "earcons" and not self.earcon_streams else Working
-            s = cls(sample_rate, channels, label, realtime=False)
-            if label == "earcons":
-                self.earcon_streams.append(s)
-            return s
-
     net = FakeNetwork()
     bus, peer = FakeBus("wg0", net), FakeBus("wg0", net)
-    sink = FlakySink()
+    sink = FirstFailsSink("earcons", DeviceError("aplay exited (1) while playing"))
     node = VoiceNode(bus, VoiceConfig(watched=[]), SilentBackend(), sink, StopFlag()).start()
     details = set()
     try:
@@ -274,7 +285,8 @@ def test_earcon_output_that_fails_is_opened_again():
             time.sleep(0.01)
     finally:
         node.close()
-    assert len(sink.earcon_streams) == 2 and sink.earcon_streams[1].frames_written > 0
+    earcon_streams = sink.streams["earcons"]
+    assert len(earcon_streams) == 2 and earcon_streams[1].frames_written > 0
     assert node.counters["earcon_errors"] == 1, node.counters
     assert node.counters["loop_errors"] == 0, node.counters
     assert any(d.startswith(EARCON_FAILED) for d in details), details
@@ -285,35 +297,13 @@ def test_an_output_error_of_any_kind_is_a_dropped_utterance():
     """A sink failing with its own exception (PortAudioError, OSError of a full disk), not a
     DeviceError: the utterance is reported dropped (its source asks again), the scheduler lets
     go of it (the same message again is not suppressed as 'playing now'), the heartbeat says so."""
-    from services.voice.backends import AudioSink, OutStream
-
-    class Failing(OutStream):
-        def _emit(self, frames):
-            raise RuntimeError("PortAudio: device unavailable")
-
-    class Working(OutStream):
-        def _emit(self, frames):
-            pass
-
-    class OnceFailingSink(AudioSink):
-        name = "flaky"
-
-        def __init__(self):
-            self.speech_streams = 0
-
-        def open(self, sample_rate, channels=1, label="speech"):
-            if label == "earcons":
-                return Working(sample_rate, channels, label, realtime=False)
-            self.speech_streams += 1
-            cls = Failing if self.speech_streams == 1 else Working
-            return cls(sample_rate, channels, label, realtime=False)
-
     net = FakeNetwork()
     bus, peer = FakeBus("wg0", net), FakeBus("wg0", net)
     events = []
     peer.subscribe("voice/event", lambda _k, m: events.append(m))
     stop = StopFlag()
-    node = VoiceNode(bus, VoiceConfig(watched=[], cooldown_s=0.1), SilentBackend(rate_wpm=175), OnceFailingSink(),
+    node = VoiceNode(bus, VoiceConfig(watched=[], cooldown_s=0.1), SilentBackend(rate_wpm=175),
+                     FirstFailsSink("speech", RuntimeError("PortAudio: device unavailable")),
                      stop).start()
     ticker = threading.Thread(target=run_forever, args=(stop, node.tick, 0.02), daemon=True)
     ticker.start()
