@@ -229,7 +229,10 @@ class Obstacles(Message):
     """Per frame: nearest hazard per sector, and what the service could see.
 
     ``status`` other than "ok" means the service is degraded; it never reports clear when
-    ``floor_visible`` is false.
+    ``floor_visible`` is false. ``head_in_view`` False: looking down steeply, the top of the
+    view is below the head within the reach where hazards are spoken, so overhangs (a branch, a
+    sign, a truck mirror) cannot be seen and no hazard there does not mean clear at head height
+    (the detail says how high the view reaches); None: not judged (no floor plane, no depth).
     """
 
     SCHEMA = "Obstacles"
@@ -243,6 +246,7 @@ class Obstacles(Message):
     corridor_width_m: float
     clear_ahead_m: float | None = None
     detail: str = ""
+    head_in_view: bool | None = None
 
 
 @dataclass

@@ -69,6 +69,26 @@ BLIND_RANGE_M = 3.0
 #: at most, noise less.
 STEP_JUMP_M = 0.06
 
+# Head height in view. Looking down steeply the top of the view drops below the head within the
+# corridor (the D455's 640x480 depth sees 32 deg above its optical axis: at 40 deg of pitch the
+# top ray points 8 deg below the horizon), so a branch, a sign or a truck mirror at head height
+# cannot be seen, and "no hazard" would be read as "clear". The view must reach the top of the
+# head (config ``user_height_m``, and at least ``camera_below_head_top_m`` above the measured
+# camera height: a taller user than configured) at ``speak_distance_m`` ahead (hazards are spoken
+# from there: an overhang that comes into view only nearer is warned about late, or, as the view's
+# top falls towards the camera, never), across the whole corridor. With the D455 and the defaults
+# (head 1.75 m, 3 m) that holds up to 29.3 deg of pitch for a camera 12 cm below the head top
+# (28.7 deg for a 1.60 m camera, 26.8 deg for 1.50 m); beyond it ``head_in_view`` is False and the
+# detail says how high the view reaches (the status is left to what the floor view says).
+#: The corridor is judged in this many strips across its width (a branch hangs at its edge as
+#: well as in its middle; under roll one edge of the view is lower than the other).
+HEAD_VIEW_STRIPS = 3
+#: Once flagged, the view must reach this much higher again before head height counts as in
+#: view: about 2 deg of pitch at 3 m, the attitude filter's error while walking (1-2.5 deg) plus a
+#: few cm of head bob, so the flag does not flicker at the threshold (the voice waits for it to
+#: hold before saying "raise your head").
+HEAD_VIEW_HYSTERESIS_M = 0.10
+
 
 def beyond_a_step(height_m: np.ndarray, candidate: np.ndarray) -> np.ndarray:
     """Cells farther up their column than the first step from the bottom of the image.
@@ -113,6 +133,36 @@ def _bottom_of_view_m(geo: cl.Geometry, cfg, plane_h_m: float) -> float | None:
     return float(np.min(np.hypot(fw, lat)[inside]))
 
 
+def head_view_top_m(geo: cl.Geometry, cfg, plane_h_m: float, ahead_m: float) -> float | None:
+    """How high above the floor the view reaches ``ahead_m`` ahead (horizontal) in the corridor.
+
+    The rays of every cell, followed to that horizontal distance: in each of HEAD_VIEW_STRIPS
+    strips across the corridor the highest of them; the lowest of those strips. None when a
+    strip has no ray at all (the corridor there is outside the view).
+    """
+    horiz = np.hypot(geo.d_fw, geo.d_rt)
+    fwd = (geo.d_fw > 0) & (horiz > 1e-6)
+    t = np.float32(ahead_m) / np.where(fwd, horiz, np.float32(1.0))  # the depth z at that distance
+    lat = t * geo.d_rt
+    height = np.float32(plane_h_m) + t * geo.d_up
+    half = cfg.corridor_width_m / 2
+    edges = np.linspace(-half, half, HEAD_VIEW_STRIPS + 1)
+    top = None
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        m = fwd & (lat >= lo) & (lat <= hi)
+        if not m.any():
+            return None
+        h = float(height[m].max())
+        top = h if top is None else min(top, h)
+    return top
+
+
+def head_top_m(cfg, plane_h_m: float) -> float:
+    """The top of the user's head above the floor: the configured height, and at least a
+    forehead mount's distance above the measured camera height."""
+    return max(cfg.user_height_m, plane_h_m + cfg.camera_below_head_top_m)
+
+
 @dataclass
 class FrameResult:
     stamp_ns: int
@@ -132,6 +182,11 @@ class FrameResult:
     measured_height_m: float | None = None
     fit_near_m: float | None = None
     fit_cells: int = 0
+    #: Whether the view reaches the top of the head ``speak_distance_m`` ahead (overhangs there
+    #: can be seen); False looking down steeply; None without a floor plane (not judged).
+    head_in_view: bool | None = None
+    #: How high the view reaches there (m above the floor), None where not judged.
+    head_view_top_m: float | None = None
 
     def angles_deg(self) -> tuple[float | None, float | None]:
         if self.plane is None:
@@ -153,6 +208,8 @@ class ObstacleDetector:
         self.fits_rejected = 0
         self.height_overrides = 0
         self.last_fit: PriorFit | None = None
+        #: Head height was out of view last frame (HEAD_VIEW_HYSTERESIS_M applies).
+        self.head_out = False
         #: Walked distance since a moment (odometry/pose, fed by the node; else a safe bound).
         self.travel = travel if travel is not None else Travel()
 
@@ -272,6 +329,7 @@ class ObstacleDetector:
         if self.last_fit is not None and plane is self.last_fit.plane and self.last_fit.reason:
             flags.append(f"{self.last_fit.reason}: using the measured floor")
         geo = cl.geometry(self.grid, cells, plane, cfg)
+        head_in_view, view_top = self._head_view(geo, plane, flags)
         labels = cl.classify(geo, cfg)
         t3 = time.perf_counter()
         cands = find_candidates(geo, labels, cfg, plane.source, plane.height_m)
@@ -333,7 +391,27 @@ class ObstacleDetector:
         timings = {"downsample": (t1 - t0) * 1e3, "floor": (t2 - t1) * 1e3, "classify": (t3 - t2) * 1e3,
                    "hazards": (t4 - t3) * 1e3, "total": (time.perf_counter() - t0) * 1e3}
         return FrameResult(stamp_ns, status, "; ".join(flags), floor_visible, plane, labels, cands, hazards, clear,
-                           timings, fitted, measured, fit_near, fit_cells)
+                           timings, fitted, measured, fit_near, fit_cells, head_in_view, view_top)
+
+    def _head_view(self, geo: cl.Geometry, plane: FloorPlane, flags: list[str]) -> tuple[bool, float | None]:
+        """Is head height in view ``speak_distance_m`` ahead? Not: says so in ``flags``."""
+        ahead_m = self.cfg.speak_distance_m
+        head = head_top_m(self.cfg, plane.height_m)
+        top = head_view_top_m(geo, self.cfg, plane.height_m, ahead_m)
+        need = head + (HEAD_VIEW_HYSTERESIS_M if self.head_out else 0.0)
+        in_view = top is not None and top >= need
+        self.head_out = not in_view
+        if not in_view:
+            pitch, _ = plane.angles_deg()
+            if top is None:
+                reach = f"the view does not reach {ahead_m:g} m ahead"
+            elif top <= 0.0:
+                reach = f"the view ends on the floor before {ahead_m:g} m ahead"
+            else:
+                reach = f"{ahead_m:g} m ahead the view reaches {top:.2f} m high"
+            flags.append(f"head height not in view: {reach}, the head {head:.2f} m (looking {pitch:.0f} deg "
+                         f"down): overhangs cannot be seen")
+        return in_view, None if top is None else round(top, 3)
 
     def _held_drop(self, stamp_ns: int, bottom_m: float | None) -> Candidate | None:
         """The drop-off ahead last seen before its edge went below the view, carried over at its
@@ -362,7 +440,7 @@ class ObstacleDetector:
         h = res.plane.height_m if res.plane is not None else self.camera_height_m
         return Obstacles(header, list(res.hazards), res.status, bool(res.floor_visible), round(float(h), 3),
                          pitch, roll, self.cfg.corridor_width_m, res.clear_ahead_m if res.floor_visible else None,
-                         res.detail)
+                         res.detail, res.head_in_view)
 
 
 def no_frame_message(cfg: ObstaclesConfig, header: Header, status: str, detail: str, height_m: float) -> Obstacles:

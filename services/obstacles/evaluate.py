@@ -15,6 +15,12 @@ same group (raised / drop) is reported within max(MATCH_ABS_M, MATCH_REL * d) of
 (SimTruth.vehicles, seen with >= VEHICLE_MIN_PX front pixels) are raised hazards too; a frame with
 the user inside a drop-off's footprint (range 0: on the road) is never clear floor. The height is
 calibrated as the node does it (calibration.OnlineCalibration), unless ``--camera-height`` is given.
+
+Frames whose result says head height is not in view (looking down steeply: ``head_in_view``
+False, whatever the status) are counted under ``<status>+head_not_in_view`` in ``statuses`` and
+``clear_frames_by_status``, never as a plain "ok": their "no hazard" says nothing about head
+height. A raised hazard missed in such a frame is still a miss (recall is unchanged); how many of
+the misses the user had been told about is ``missed_with_head_not_in_view``.
 """
 
 from __future__ import annotations
@@ -57,6 +63,13 @@ CLEAR_RANGE_M = 5.0
 VEHICLE_MIN_PX = 2000
 #: How long playback may take to deliver the frames of a bag before giving up.
 BAG_TIMEOUT_S = 10.0
+#: Suffix of the status key of a frame whose view does not reach head height (FrameResult.head_in_view).
+HEAD_NOT_IN_VIEW_KEY = "+head_not_in_view"
+
+
+def status_key(result: FrameResult) -> str:
+    """The frame's status as counted: with HEAD_NOT_IN_VIEW_KEY where head height is not in view."""
+    return result.status + (HEAD_NOT_IN_VIEW_KEY if getattr(result, "head_in_view", None) is False else "")
 
 
 # ------------------------------------------------------------------------------------------
@@ -219,7 +232,7 @@ class Scorer:
 
     def _rec(self, kind: str) -> dict:
         return self.per.setdefault(kind, {"expected": 0, "found": 0, "errors": [], "edge_in_view": 0,
-                                          "found_edge_in_view": 0})
+                                          "found_edge_in_view": 0, "missed_head_not_in_view": 0})
 
     def add(self, result: FrameResult, truth: list[dict], seq: int | None = None,
             vehicles: list[dict] | None = None, camera_xy: tuple[float, float] | None = None,
@@ -239,11 +252,12 @@ class Scorer:
             self.clear_frames += 1
             self.clear_false_ahead += int(bool(ahead))
             self.clear_false_any += int(bool(reported))
-            self.clear_by_status[result.status] = self.clear_by_status.get(result.status, 0) + 1
+            key = status_key(result)
+            self.clear_by_status[key] = self.clear_by_status.get(key, 0) + 1
             for h in ahead:
                 self.false_by_kind[h.kind] = self.false_by_kind.get(h.kind, 0) + 1
             if ahead and len(self.false_examples) < 10:
-                self.false_examples.append({"seq": seq, "status": result.status,
+                self.false_examples.append({"seq": seq, "status": status_key(result),
                                             "reported": [(h.sector, h.kind, h.distance_m) for h in reported]})
         for grp in ("raised", "drop"):
             cands = [t for t in visible if GROUP.get(t["kind"], "raised") == grp and t.get("ahead_m") is not None
@@ -263,9 +277,12 @@ class Scorer:
                 rec["errors"].append(m[0].distance_m - d)
                 if 1.5 <= d <= 2.5:
                     self.err_at_2m.append(abs(m[0].distance_m - d))
-            elif len(self.missed_examples) < 40:
+                continue
+            # Missed; with head height out of view the user was told it is not checked.
+            rec["missed_head_not_in_view"] += int(grp == "raised" and getattr(result, "head_in_view", None) is False)
+            if len(self.missed_examples) < 40:
                 self.missed_examples.append({"seq": seq, "kind": t.get("subtype") or t["kind"], "ahead_m": round(d, 3),
-                                             "status": result.status,
+                                             "status": status_key(result),
                                              "reported": [(h.sector, h.kind, h.distance_m) for h in reported]})
         for h in reported:
             self.reports_by_kind[h.kind] = self.reports_by_kind.get(h.kind, 0) + 1
@@ -285,6 +302,8 @@ class Scorer:
             out["distance_error_median_m"][kind] = (round(float(np.median(np.abs(rec["errors"]))), 4)
                                                     if rec["errors"] else None)
             out["frames_expected"][kind] = rec["expected"]
+            if rec["missed_head_not_in_view"]:
+                out.setdefault("missed_with_head_not_in_view", {})[kind] = rec["missed_head_not_in_view"]
             if rec["edge_in_view"]:
                 out.setdefault("recall_edge_in_view", {})[kind] = round(
                     100.0 * rec["found_edge_in_view"] / rec["edge_in_view"], 2)
@@ -351,7 +370,8 @@ class Runner:
                 if ev.kind != "refreshed":
                     self.calibration_events.append({"frame": len(self.times_ms), "kind": ev.kind,
                                                     "height_m": round(ev.height_m, 4), "message": ev.message})
-        self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
+        key = status_key(res)
+        self.statuses[key] = self.statuses.get(key, 0) + 1
         self.last = (res, color)
         score = len(res.hazards) * 10 + int(res.floor_visible)
         if color is not None and (self.best is None or score > self.best[0]):
@@ -533,13 +553,14 @@ class LabelTruth:
             elif grp == "drop":
                 dt = tr["drop"].get(h.sector)  # the nearest lower point lies beyond the edge
                 ok = dt is not None and h.distance_m <= dt + MATCH_ABS_M
-            else:  # unknown: true when something is really there (or nothing could be seen)
+            else:  # unknown: true when something is really there (or nothing could be seen; head
+                # height out of view is no excuse: status stays "ok" then, the floor was seen)
                 ok = result.status != "ok" or h.sector in tr["raised"] or h.sector in tr["drop"]
             r = self.rep["ahead" if h.sector == "ahead" else "side"]
             r[0] += 1
             r[1] += int(ok)
             if not ok and h.sector == "ahead" and len(self.false_examples) < 20:
-                self.false_examples.append({"seq": fr.seq, "status": result.status,
+                self.false_examples.append({"seq": fr.seq, "status": status_key(result),
                                             "report": (h.sector, h.kind, h.distance_m, h.height_m),
                                             "truth": {g: {k: round(v, 2) for k, v in d.items()} for g, d in tr.items()}})
 
@@ -615,7 +636,7 @@ def evaluate(source: str, cfg: ObstaclesConfig, camera_height_m: float | None = 
         res = runner.last[0]
         out["last_frame"] = {
             "status": res.status, "floor_visible": res.floor_visible, "detail": res.detail,
-            "clear_ahead_m": res.clear_ahead_m,
+            "clear_ahead_m": res.clear_ahead_m, "head_in_view": res.head_in_view,
             "hazards": [h.to_dict() for h in res.hazards],
             "candidates": [{"sector": c.sector, "kind": c.kind, "distance_m": round(c.distance_m, 3),
                             "bearing_deg": round(c.bearing_deg, 1), "height_m": round(c.height_m, 3), "cells": c.cells}

@@ -49,6 +49,8 @@ def render_overlay(color_bgr: np.ndarray, result) -> np.ndarray:
         lines.append(f"floor: h {result.plane.height_m:.2f} m  pitch {p:.1f}  roll {r:.1f}  ({result.plane.source})")
     if result.clear_ahead_m is not None:
         lines.append(f"clear ahead: {result.clear_ahead_m:.2f} m")
+    if result.head_in_view is False:
+        lines.append("head height not in view")
     hazards = list(result.hazards) or [c for c in result.candidates]
     for hz in hazards:
         lines.append(f"{hz.sector}: {hz.kind} {hz.distance_m:.2f} m, {hz.bearing_deg:+.0f} deg, h {hz.height_m:.2f} m")

@@ -37,6 +37,10 @@ class VoiceConfig:
     unknown_repeat_s: float = 4.0  # the "cannot judge" earcon repeats this often while UNKNOWN
     hazard_stale_s: float = 0.5  # no obstacles message this long: stop the hazard tone
     degraded_after_s: float = 1.0  # obstacles status not "ok" this long: say so
+    #: Obstacles' head_in_view False (looking down steeply) this long: "Head height not checked.
+    #: Raise your head." Longer than degraded_after_s: a glance down at the feet or a kerb (under
+    #: a second) is no news, and saying it on every glance would bury the warnings that matter.
+    head_not_in_view_after_s: float = 1.5
     watchdog_ttl_s: float = 30.0  # "obstacle detection stopped" stays worth saying this long
 
     def validate(self) -> None:
@@ -53,6 +57,6 @@ class VoiceConfig:
         if self.max_pending < 1:
             raise ConfigError(f"config [voice].max_pending: expected >= 1, got {self.max_pending}")
         for name in ("cooldown_s", "heartbeat_timeout_s", "startup_grace_s", "unknown_repeat_s",
-                     "hazard_stale_s", "degraded_after_s", "watchdog_ttl_s"):
+                     "hazard_stale_s", "degraded_after_s", "head_not_in_view_after_s", "watchdog_ttl_s"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"config [voice].{name}: expected >= 0, got {getattr(self, name)}")

@@ -47,6 +47,14 @@ SERVICE = "voice"
 #: looks (standing at a kerb looking at the road, or at the horizon): a hint, said after the
 #: crossing assistant's decisions. Blind depth, a lost IMU and the rest are faults: high.
 DEGRADED_PRIORITY = {"floor_not_in_view": "normal"}
+#: "Head height not checked. Raise your head.": where the user looks, like not seeing the floor:
+#: a hint at normal priority, after hazards and crossing decisions (high cuts it off), before
+#: status chatter. Its key is one: a repeat within the scheduler's cooldown is suppressed.
+HEAD_NOT_IN_VIEW_PRIORITY = "normal"
+HEAD_NOT_IN_VIEW_KEY = "degraded:obstacles:head"
+#: ... and it is worth saying only this long after it became due: once the user has raised the
+#: head, "raise your head" is out of date.
+HEAD_NOT_IN_VIEW_TTL_S = 3.0
 #: How urgent "<service> stopped" is: without obstacle detection or the camera the user walks
 #: blind, so that cuts in at once; the crossing assistant matters at a kerb; odometry least.
 WATCHDOG_PRIORITY = {"obstacles": "urgent", "capture": "urgent", "crossroad": "high", "odometry": "normal"}
@@ -107,6 +115,8 @@ class VoiceNode:
         self._hazard: tuple[float, float | None, float] | None = None  # distance, bearing, t_mono
         self._obstacle_status = ("ok", time.monotonic())
         self._degraded_said = False
+        self._head_out = (False, time.monotonic())  # obstacles' head_in_view is False, since
+        self._head_said = False
         self._crossing_unknown_since: float | None = None
         self._crossing_seen_s: float | None = None
         self._unknown_next_s = 0.0
@@ -325,7 +335,7 @@ class VoiceNode:
         self.watchdog.on_health(msg.service, msg.state, msg.detail, msg.period_s)
 
     def tick(self) -> None:
-        """Main-thread work: the watchdog and the degraded-sensing check."""
+        """Main-thread work: the watchdog and the degraded-sensing checks."""
         transitions = self.watchdog.poll()
         stopped = [tr for tr in transitions if tr.kind == "stopped"]
         if len(stopped) > 1:
@@ -336,6 +346,7 @@ class VoiceNode:
         for tr in transitions:
             self._announce(tr)
         self._check_obstacle_status()
+        self._check_head_view()
         with self._cond:  # say "expired" when the ttl runs out, not when the queue reaches it
             expired = self.scheduler.expire()
         self._publish_decisions(expired)
@@ -376,6 +387,9 @@ class VoiceNode:
             self._hazard = (best[0], best[1], now) if best is not None else None
             if msg.status != self._obstacle_status[0]:
                 self._obstacle_status = (msg.status, now)
+            head_out = msg.head_in_view is False  # None (not judged) is no news either way
+            if head_out != self._head_out[0]:
+                self._head_out = (head_out, now)
 
     def _check_obstacle_status(self) -> None:
         with self._hz_lock:
@@ -389,6 +403,18 @@ class VoiceNode:
             self._degraded_said = False
             self.say(self.phrases.service_ok("obstacles"), "normal", "degraded", "degraded:obstacles",
                      self.cfg.watchdog_ttl_s)
+
+    def _check_head_view(self) -> None:
+        """Looking down steeply for head_not_in_view_after_s: said once (repeats within the
+        scheduler's cooldown suppressed); raising the head again needs no answer."""
+        with self._hz_lock:
+            head_out, since = self._head_out
+        if not head_out:
+            self._head_said = False
+        elif time.monotonic() - since >= self.cfg.head_not_in_view_after_s and not self._head_said:
+            self._head_said = True
+            self.say(self.phrases.head_not_in_view(), HEAD_NOT_IN_VIEW_PRIORITY, "degraded", HEAD_NOT_IN_VIEW_KEY,
+                     HEAD_NOT_IN_VIEW_TTL_S)
 
     def _on_crossing(self, _key: str, msg: CrossingState) -> None:
         now = time.monotonic()

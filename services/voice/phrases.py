@@ -108,6 +108,7 @@ ENGLISH = Language(
         "service_missing": "Warning: {service} is not running.",
         "service_degraded": "Warning: {service}: {status}.",
         "service_ok": "{service_cap} working again.",
+        "head_not_in_view": "Head height not checked. Raise your head.",
     },
     kinds={"obstacle": "Obstacle", "drop_off": "Step down", "overhang": "Overhead obstacle",
            "wall": "Wall", "unknown": "Something", "step_up": "Step up"},
@@ -157,6 +158,7 @@ GERMAN = Language(
         "service_missing": "Achtung: {service} läuft nicht.",
         "service_degraded": "Achtung: {service}: {status}.",
         "service_ok": "{service_cap} funktioniert wieder.",
+        "head_not_in_view": "Kopfhöhe nicht geprüft. Kopf heben.",
     },
     kinds={"obstacle": "Hindernis", "drop_off": "Stufe abwärts", "overhang": "Hindernis auf Kopfhöhe",
            "wall": "Wand", "unknown": "Etwas", "step_up": "Stufe aufwärts"},
@@ -297,6 +299,10 @@ class Phrases:
         name = self._service(service)
         return self._t("service_ok", service_cap=name[:1].upper() + name[1:])
 
+    def head_not_in_view(self) -> str:
+        """Looking down steeply: what hangs at head height ahead is out of the camera's view."""
+        return self._t("head_not_in_view")
+
 
 def standard_phrases(code: str = "en") -> dict[str, str]:
     """The phrases a person should listen to (bench writes them as sound files)."""
@@ -313,4 +319,5 @@ def standard_phrases(code: str = "en") -> dict[str, str]:
         "obstacles_stopped": p.service_stopped("obstacles"),
         "obstacles_back": p.service_back("obstacles"),
         "floor_not_in_view": p.service_degraded("obstacles", "floor_not_in_view"),
+        "head_not_in_view": p.head_not_in_view(),
     }

@@ -332,3 +332,99 @@ def test_an_output_error_of_any_kind_is_a_dropped_utterance():
     finally:
         node.close()
         stop.set()
+
+
+# -- head height not in view (obstacles' head_in_view False: looking down steeply) -----------------
+
+HEAD_PHRASE = "Head height not checked. Raise your head."
+
+
+def _looking(down: bool):
+    return Obstacles(header(0, "camera"), [], "ok", True, 1.6, 45.0 if down else 10.0, 0.0, 0.9, 3.0,
+                     "head height not in view" if down else "", not down)
+
+
+def _feed(h, down: bool, seconds: float, period_s: float = 0.03) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        h.peer.publish("obstacles/hazards", _looking(down))
+        time.sleep(period_s)
+
+
+def _head_events(h, event=None):
+    with h._lock:
+        return [e for e in h.events if e.text == HEAD_PHRASE and (event is None or e.event == event)]
+
+
+def test_head_not_in_view_is_said_once_after_it_held():
+    """Looking down steeply for longer than head_not_in_view_after_s (1.5 s): said once, at normal
+    priority, as voice's own "degraded" speech with its events; not before the debounce."""
+    h = Harness()
+    try:
+        assert h.cfg.head_not_in_view_after_s == 1.5
+        _feed(h, False, 0.3)
+        t0 = time.time_ns()
+        _feed(h, True, 1.2)
+        assert _head_events(h) == []  # 1.2 s of looking down: not yet
+        _feed(h, True, 1.3)  # 2.5 s in all
+        ev = h.wait(lambda e: e.text == HEAD_PHRASE and e.event == "started")
+        assert ev.priority == "normal" and ev.category == "degraded"
+        assert ev.header.stamp_ns - t0 >= 1.5e9
+        h.wait(lambda e: e.text == HEAD_PHRASE and e.event == "finished")
+        _feed(h, True, 1.0)  # still looking down: nothing more
+        assert len(_head_events(h, "started")) == 1
+    finally:
+        h.close()
+
+
+def test_a_glance_down_is_not_said():
+    """One frame (and a second's glance) of head height out of view is no news."""
+    h = Harness()
+    try:
+        _feed(h, False, 0.2)
+        h.peer.publish("obstacles/hazards", _looking(True))
+        _feed(h, False, 1.0)
+        _feed(h, True, 1.0)
+        _feed(h, False, 1.5)
+        assert _head_events(h) == []
+    finally:
+        h.close()
+
+
+def test_head_not_in_view_is_not_repeated_within_the_cooldown():
+    """Looking down again soon after it was said (the scheduler's cooldown, 8 s here: the phrase
+    itself plays ~2.4 s): the repeat is suppressed (an event says so); after the cooldown it is
+    said again."""
+    cooldown_s = 8.0
+    h = Harness(cooldown_s=cooldown_s)
+    try:
+        _feed(h, True, 1.8)
+        h.wait(lambda e: e.text == HEAD_PHRASE and e.event == "finished")
+        said = _head_events(h, "started")[0].header.stamp_ns
+        _feed(h, False, 0.3)
+        _feed(h, True, 1.8)
+        ev = h.wait(lambda e: e.text == HEAD_PHRASE and e.event == "suppressed")
+        assert "cooldown" in ev.reason
+        assert len(_head_events(h, "started")) == 1
+        # past the cooldown since it was said: a new episode is said again
+        while time.time_ns() - said < (cooldown_s + 0.2) * 1e9:
+            _feed(h, False, 0.1)
+        _feed(h, True, 1.8)
+        h.wait(lambda e: e.text == HEAD_PHRASE and e.event == "started" and e.header.stamp_ns - said > cooldown_s * 1e9)
+        assert len(_head_events(h, "started")) == 2
+    finally:
+        h.close()
+
+
+def test_head_in_view_unknown_is_not_said():
+    """head_in_view None (no floor plane, no depth: not judged) says nothing about head height;
+    the status path speaks for those."""
+    h = Harness()
+    try:
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            h.peer.publish("obstacles/hazards", Obstacles(header(0, "camera"), [], "ok", True, 1.6, 10.0, 0.0, 0.9))
+            time.sleep(0.03)
+        assert _head_events(h) == []
+    finally:
+        h.close()
