@@ -67,6 +67,9 @@ class OdometryConfig:
     #: (median 0.52 against 0.55 %, mean difference -0.004 %: no change beyond the spread;
     #: services/odometry/README.md). Off takes the chain's own rotation whatever the gyro says.
     gyro_gate: bool = True
+    #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
+    #: the reported calibration is the prior, the estimate moves at most 2 % from it.
+    self_calibrate: bool = False
     #: Sigma (px) of a Gaussian that smooths the image flow tracks (flow.prefilter; 0 = off).
     #: Optical flow on an under-sampled (aliased) image is biased toward whole-pixel motion
     #: ("peak locking", known from particle image velocimetry): the simulator's images are point

@@ -29,6 +29,7 @@ import numpy as np
 
 from services.odometry import dense as dn
 from services.odometry import pose as se3
+from services.odometry.selfcal import IntrinsicsCalibrator
 from services.odometry.config import OdometryConfig
 from services.odometry.inputs import Intrinsics
 
@@ -296,6 +297,8 @@ class FlowOdometry:
         self.cfg = cfg or OdometryConfig()
         self.mode = mode
         self.orb = cv2.ORB_create(self.cfg.orb_features)
+        #: online intrinsics (option): kept over resets, the camera does not change with the track
+        self.calib = IntrinsicsCalibrator(intr) if self.cfg.self_calibrate and mode == "pnp" else None
         self.reset()
 
     def reset(self) -> None:
@@ -428,9 +431,20 @@ class FlowOdometry:
         if res.source == "orb" or not res.ok or alive < max(cfg.min_points, cfg.keyframe_min_ratio * self.kf_count):
             flowed = res.ok and res.source == "flow"
             keep = tracked[good] if flowed else np.zeros((0, 2), np.float32)
+            if flowed and self.calib is not None:
+                self._calibrate(depth_m)
             self._new_keyframe(gray, depth_m, stamp_ns, keep, carry=flowed and cfg.carry_points)
         self._remember(gray, raw, depth_m, stamp_ns)
         return res
+
+    def _calibrate(self, depth_m: np.ndarray) -> None:
+        """Give the keyframe pair that ends here (the inliers just solved) to the self-calibration;
+        the next keyframe's points are taken with its estimate."""
+        z_now = sample_depth(depth_m, self.tracks, self.cfg.min_depth_m, self.cfg.max_depth_m)
+        if self.calib.add_pair(se3.inv(self.T_kf_prev), self.kf_uv.astype(np.float64), self.kf_P[:, 2],
+                               self.kf_sigma, self.tracks.astype(np.float64), z_now,
+                               depth_sigma_m(np.where(z_now > 0, z_now, 1.0))):
+            self.intr = self.calib.intrinsics()
 
     def _remember(self, gray, raw, depth, stamp_ns) -> None:
         self.prev_gray, self.prev_raw, self.prev_depth, self.prev_stamp_ns = gray, raw, depth, stamp_ns

@@ -362,7 +362,8 @@ class Odometer:
     def summary(self) -> dict:
         return {"frames": self.frames, "invalid": self.invalid, "methods_chosen": dict(self.chosen),
                 "dead_reckoned": self.dead_reckoned, "gyro_gaps": self.gyro_gaps,
-                "wall_heading": {"frames_held": self.walls.corrected_frames, "landmarks": len(self.walls.landmarks)}}
+                "wall_heading": {"frames_held": self.walls.corrected_frames, "landmarks": len(self.walls.landmarks)},
+                "self_calibration": self.flow.calib.summary() if self.flow.calib is not None else None}
 
 
 __all__ = ["Odometer", "Estimate", "DistanceMeter"]
