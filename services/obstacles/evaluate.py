@@ -19,8 +19,9 @@ calibrated as the node does it (calibration.OnlineCalibration), unless ``--camer
 Frames whose result says head height is not in view (looking down steeply: ``head_in_view``
 False, whatever the status) are counted under ``<status>+head_not_in_view`` in ``statuses`` and
 ``clear_frames_by_status``, never as a plain "ok": their "no hazard" says nothing about head
-height. A raised hazard missed in such a frame is still a miss (recall is unchanged); how many of
-the misses the user had been told about is ``missed_with_head_not_in_view``.
+height. A raised hazard missed in such a frame is still a miss (recall is unchanged); how many
+overhangs were missed where the user had been told head height is not checked is
+``missed_with_head_not_in_view``.
 """
 
 from __future__ import annotations
@@ -278,8 +279,9 @@ class Scorer:
                 if 1.5 <= d <= 2.5:
                     self.err_at_2m.append(abs(m[0].distance_m - d))
                 continue
-            # Missed; with head height out of view the user was told it is not checked.
-            rec["missed_head_not_in_view"] += int(grp == "raised" and getattr(result, "head_in_view", None) is False)
+            # Missed; an overhang missed with head height out of view is one the user was told is
+            # not checked (a box or a pole at the feet is not excused by it)
+            rec["missed_head_not_in_view"] += int(t["kind"] == "overhang" and getattr(result, "head_in_view", None) is False)
             if len(self.missed_examples) < 40:
                 self.missed_examples.append({"seq": seq, "kind": t.get("subtype") or t["kind"], "ahead_m": round(d, 3),
                                              "status": status_key(result),

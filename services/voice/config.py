@@ -41,6 +41,9 @@ class VoiceConfig:
     #: Raise your head." Longer than degraded_after_s: a glance down at the feet or a kerb (under
     #: a second) is no news, and saying it on every glance would bury the warnings that matter.
     head_not_in_view_after_s: float = 1.5
+    #: ... and said again this often while the head stays down (a "said once" that expired behind
+    #: other speech, or was cut off, would leave the user with nothing): 15 s is ~18 m walked.
+    head_not_in_view_repeat_s: float = 15.0
     watchdog_ttl_s: float = 30.0  # "obstacle detection stopped" stays worth saying this long
 
     def validate(self) -> None:
@@ -57,6 +60,7 @@ class VoiceConfig:
         if self.max_pending < 1:
             raise ConfigError(f"config [voice].max_pending: expected >= 1, got {self.max_pending}")
         for name in ("cooldown_s", "heartbeat_timeout_s", "startup_grace_s", "unknown_repeat_s",
-                     "hazard_stale_s", "degraded_after_s", "head_not_in_view_after_s", "watchdog_ttl_s"):
+                     "hazard_stale_s", "degraded_after_s", "head_not_in_view_after_s", "head_not_in_view_repeat_s",
+                     "watchdog_ttl_s"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"config [voice].{name}: expected >= 0, got {getattr(self, name)}")

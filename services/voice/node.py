@@ -55,6 +55,13 @@ HEAD_NOT_IN_VIEW_KEY = "degraded:obstacles:head"
 #: ... and it is worth saying only this long after it became due: once the user has raised the
 #: head, "raise your head" is out of date.
 HEAD_NOT_IN_VIEW_TTL_S = 3.0
+#: Head height back in view for this long ends the episode (the next time down is said again
+#: after the debounce): the detector's hysteresis (10 cm, ~2 deg) is less than a walking head's
+#: bob, so one frame in view is not "the head came up".
+HEAD_IN_VIEW_AGAIN_S = 1.0
+#: Obstacles publishes every frame; no judged message for this long and the last one is stale
+#: (a stopped service is the watchdog's to announce, not "raise your head").
+HEAD_VIEW_STALE_S = 1.0
 #: How urgent "<service> stopped" is: without obstacle detection or the camera the user walks
 #: blind, so that cuts in at once; the crossing assistant matters at a kerb; odometry least.
 WATCHDOG_PRIORITY = {"obstacles": "urgent", "capture": "urgent", "crossroad": "high", "odometry": "normal"}
@@ -116,7 +123,8 @@ class VoiceNode:
         self._obstacle_status = ("ok", time.monotonic())
         self._degraded_said = False
         self._head_out = (False, time.monotonic())  # obstacles' head_in_view is False, since
-        self._head_said = False
+        self._head_msg_s: float | None = None  # when obstacles last judged head_in_view
+        self._head_said_s: float | None = None  # when it was last said in this episode
         self._crossing_unknown_since: float | None = None
         self._crossing_seen_s: float | None = None
         self._unknown_next_s = 0.0
@@ -387,9 +395,11 @@ class VoiceNode:
             self._hazard = (best[0], best[1], now) if best is not None else None
             if msg.status != self._obstacle_status[0]:
                 self._obstacle_status = (msg.status, now)
-            head_out = msg.head_in_view is False  # None (not judged) is no news either way
-            if head_out != self._head_out[0]:
-                self._head_out = (head_out, now)
+            if msg.head_in_view is not None:  # None (not judged) is no news either way
+                head_out = not msg.head_in_view
+                self._head_msg_s = now
+                if head_out != self._head_out[0]:
+                    self._head_out = (head_out, now)
 
     def _check_obstacle_status(self) -> None:
         with self._hz_lock:
@@ -405,14 +415,24 @@ class VoiceNode:
                      self.cfg.watchdog_ttl_s)
 
     def _check_head_view(self) -> None:
-        """Looking down steeply for head_not_in_view_after_s: said once (repeats within the
-        scheduler's cooldown suppressed); raising the head again needs no answer."""
+        """Looking down steeply for head_not_in_view_after_s: said, and again every
+        head_not_in_view_repeat_s while the head stays down (repeats within the scheduler's
+        cooldown suppressed). The episode ends after HEAD_IN_VIEW_AGAIN_S back in view; raising
+        the head needs no answer. Nothing is said on a stale view (obstacles silent)."""
+        now = time.monotonic()
         with self._hz_lock:
             head_out, since = self._head_out
+            seen = self._head_msg_s
+        if seen is None or now - seen > HEAD_VIEW_STALE_S:
+            return
         if not head_out:
-            self._head_said = False
-        elif time.monotonic() - since >= self.cfg.head_not_in_view_after_s and not self._head_said:
-            self._head_said = True
+            if now - since >= HEAD_IN_VIEW_AGAIN_S:
+                self._head_said_s = None
+            return
+        if now - since < self.cfg.head_not_in_view_after_s:
+            return
+        if self._head_said_s is None or now - self._head_said_s >= self.cfg.head_not_in_view_repeat_s:
+            self._head_said_s = now
             self.say(self.phrases.head_not_in_view(), HEAD_NOT_IN_VIEW_PRIORITY, "degraded", HEAD_NOT_IN_VIEW_KEY,
                      HEAD_NOT_IN_VIEW_TTL_S)
 

@@ -116,6 +116,10 @@ def test_eval_never_counts_a_head_not_in_view_frame_as_plain_ok():
     assert out["clear_frames_by_status"] == {"ok": 1, "ok+head_not_in_view": 1}
     assert out["recall"]["overhang"] == 0.0
     assert out["missed_with_head_not_in_view"] == {"overhang": 1}
+    # a box at the feet missed there is not excused by head height being out of view
+    box = {"id": "b", "kind": "obstacle", "subtype": "box", "range_m": 1.5, "ahead_m": 1.5, "in_view": True}
+    sc.add(frame(False), [box], 4)
+    assert sc.summary()["missed_with_head_not_in_view"] == {"overhang": 1}
 
 
 def det_message(res):

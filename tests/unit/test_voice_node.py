@@ -401,7 +401,7 @@ def test_head_not_in_view_is_not_repeated_within_the_cooldown():
         _feed(h, True, 1.8)
         h.wait(lambda e: e.text == HEAD_PHRASE and e.event == "finished")
         said = _head_events(h, "started")[0].header.stamp_ns
-        _feed(h, False, 0.3)
+        _feed(h, False, 1.2)  # head up for longer than HEAD_IN_VIEW_AGAIN_S: the episode ended
         _feed(h, True, 1.8)
         ev = h.wait(lambda e: e.text == HEAD_PHRASE and e.event == "suppressed")
         assert "cooldown" in ev.reason
@@ -425,6 +425,50 @@ def test_head_in_view_unknown_is_not_said():
         while time.monotonic() < end:
             h.peer.publish("obstacles/hazards", Obstacles(header(0, "camera"), [], "ok", True, 1.6, 10.0, 0.0, 0.9))
             time.sleep(0.03)
+        assert _head_events(h) == []
+    finally:
+        h.close()
+
+
+def test_a_moment_in_view_or_not_judged_does_not_restart_the_episode():
+    """Head bob puts one frame back in view, a frame without depth is not judged (None): neither
+    restarts the debounce nor ends the episode (said once, not again on the next time down)."""
+    h = Harness(head_not_in_view_repeat_s=60.0)
+    try:
+        _feed(h, True, 1.0)
+        for _ in range(5):  # not judged
+            h.peer.publish("obstacles/hazards", Obstacles(header(0, "camera"), [], "ok", True, 1.6, 45.0, 0.0, 0.9))
+            time.sleep(0.03)
+        _feed(h, True, 0.7)  # 1.85 s down in all: said
+        h.wait(lambda e: e.text == HEAD_PHRASE and e.event == "started", timeout=2.0)
+        _feed(h, False, 0.3)  # a bob up, shorter than HEAD_IN_VIEW_AGAIN_S
+        _feed(h, True, 2.0)
+        assert len(_head_events(h, "started")) == 1 and _head_events(h, "suppressed") == []
+    finally:
+        h.close()
+
+
+def test_head_kept_down_is_said_again():
+    """Looking down on and on: said again every head_not_in_view_repeat_s (3 s here), so a
+    warning that expired behind other speech or was cut off is not the last word."""
+    h = Harness(head_not_in_view_repeat_s=3.0, cooldown_s=1.0)
+    try:
+        _feed(h, True, 1.8)
+        first = h.wait(lambda e: e.text == HEAD_PHRASE and e.event == "started").header.stamp_ns
+        _feed(h, True, 4.0)
+        again = [e for e in _head_events(h, "started") if e.header.stamp_ns - first >= 3.0e9]
+        assert len(again) == 1
+    finally:
+        h.close()
+
+
+def test_a_stale_head_view_is_not_said():
+    """Obstacles stops right after a frame looking down: no "raise your head" on a view nobody
+    judges any more (the watchdog speaks of a stopped service)."""
+    h = Harness()
+    try:
+        _feed(h, True, 0.5)
+        time.sleep(2.5)
         assert _head_events(h) == []
     finally:
         h.close()
