@@ -127,3 +127,7 @@ class OdometryConfig:
                               f"{MAX_PREFILTER_SIGMA_PX}, got {self.track_prefilter_sigma_px}")
         if self.fit_width_px < 40:
             raise ConfigError(f"config [odometry].fit_width_px: expected >= 40, got {self.fit_width_px}")
+        if self.self_calibrate and self.carry_points:
+            # a carried point keeps its old ray, not backproject(kf_uv, z, k): the pair model breaks
+            raise ConfigError("config [odometry]: self_calibrate and carry_points cannot be combined "
+                              "(expected at most one of them true)")

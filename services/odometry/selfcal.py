@@ -50,6 +50,11 @@ FORGET = 1.0 - 1.0 / 300.0
 #: Central-difference steps of the numerical Jacobian: pose (rad / m) and intrinsics (px).
 STEP_POSE = 1e-6
 STEP_K_PX = 1e-3
+#: ... and of a point's keyframe depth (m, at least; relative beyond 1 m).
+STEP_DEPTH_M = 1e-4
+#: Added to the pose block before it is eliminated: keeps the solve defined for a degenerate
+#: pair (information ~1e3-1e6 per unit of pose), far below what any real pair holds.
+POSE_DAMPING = 1e-9
 #: Pairs with fewer points than this are not used.
 MIN_POINTS = 40
 #: Residuals beyond this many sigmas (after the pose fit) are outliers and left out.
@@ -118,7 +123,7 @@ class IntrinsicsCalibrator:
             d = np.zeros(4)
             d[i] = STEP_K_PX
             J[:, :, 6 + i] = (_residuals(np.zeros(6), k + d, *args) - _residuals(np.zeros(6), k - d, *args)) / (2 * STEP_K_PX)
-        dz = np.maximum(1e-4, 1e-4 * z_kf)
+        dz = np.maximum(STEP_DEPTH_M, STEP_DEPTH_M * z_kf)
         a = (_residuals(np.zeros(6), k, T_cur_kf, uv_kf, z_kf + dz, *args[3:])
              - _residuals(np.zeros(6), k, T_cur_kf, uv_kf, z_kf - dz, *args[3:])) / (2 * dz)[:, None]
         a *= sig_kf[:, None]
@@ -138,8 +143,8 @@ class IntrinsicsCalibrator:
         g = J_w.T @ r_w
         Hpp, Hpk, Hkk = H[:6, :6], H[:6, 6:], H[6:, 6:]
         try:
-            Hpp_inv_Hpk = np.linalg.solve(Hpp + 1e-9 * np.eye(6), Hpk)
-            Hpp_inv_gp = np.linalg.solve(Hpp + 1e-9 * np.eye(6), g[:6])
+            Hpp_inv_Hpk = np.linalg.solve(Hpp + POSE_DAMPING * np.eye(6), Hpk)
+            Hpp_inv_gp = np.linalg.solve(Hpp + POSE_DAMPING * np.eye(6), g[:6])
         except np.linalg.LinAlgError:
             return False
         H_red = (Hkk - Hpk.T @ Hpp_inv_Hpk) / INFO_DEFLATION

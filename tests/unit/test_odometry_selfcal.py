@@ -6,7 +6,7 @@ import numpy as np
 
 from services.odometry import flow
 from services.odometry import pose as se3
-from services.odometry.selfcal import MAX_OFFSET_FRAC, MIN_POINTS, IntrinsicsCalibrator
+from services.odometry.selfcal import MAX_OFFSET_FRAC, MIN_POINTS, PRIOR_SIGMA_FRAC, IntrinsicsCalibrator
 from wayguide.geometry import Intrinsics
 
 TRUE = Intrinsics(640, 480, 382.0, 381.0, 320.5, 238.0)
@@ -50,14 +50,29 @@ def test_turning_pairs_pull_the_intrinsics_toward_the_truth():
     assert cal.summary()["pairs"] == 120
 
 
-def test_forward_only_pairs_leave_the_reported_calibration():
-    """Pure forward motion cannot tell a sheared scene from the true one: nothing to learn, so
-    the estimate stays near the prior (it must not wander on noise)."""
+def test_forward_only_pairs_carry_no_information():
+    """Pure forward motion cannot tell a sheared scene from the true one: the pairs' normal
+    equations hold (almost) nothing on the intrinsics, so the estimate stays the reported one and
+    its sigma the prior's (a model error that made noise look like information would fail)."""
     rng = np.random.default_rng(8)
     cal = IntrinsicsCalibrator(REPORTED)
     for _ in range(60):
         cal.add_pair(*_pair(rng, cal.intrinsics(), rot_deg=0.0))
-    assert np.all(np.abs(cal.offset_px()[:2]) < 0.5), cal.offset_px()
+    prior_sigma = PRIOR_SIGMA_FRAC * 0.5 * (REPORTED.fx_px + REPORTED.fy_px)
+    assert np.allclose(cal.summary()["sigma_px"], prior_sigma, rtol=0.01), cal.summary()
+    assert np.all(np.abs(cal.offset_px()) < 0.05 * prior_sigma), cal.offset_px()
+
+
+def test_the_estimate_is_within_its_sigma_of_the_truth():
+    """Small head turns (1 deg per pair): little is learnt, and what the calibrator says it knows
+    holds: each of fx, fy, cx, cy within 3 of its own sigmas of the truth, over 6 seeds."""
+    for seed in range(6):
+        rng = np.random.default_rng(100 + seed)
+        cal = IntrinsicsCalibrator(REPORTED)
+        for _ in range(60):
+            cal.add_pair(*_pair(rng, cal.intrinsics(), rot_deg=1.0))
+        sigma = np.array(cal.summary()["sigma_px"])
+        assert np.all(np.abs(_err(cal.intrinsics())) < 3 * sigma), (seed, _err(cal.intrinsics()), sigma)
 
 
 def test_estimate_is_bounded_and_small_pairs_are_refused():
@@ -75,7 +90,8 @@ def test_estimate_is_bounded_and_small_pairs_are_refused():
 def test_flow_with_self_calibration_learns_a_misstated_camera_on_a_swaying_walk():
     """The flow's keyframe pairs feed the calibrator: a corridor walk with the head swaying,
     rendered with the true camera, tracked with one whose principal point is 2 px off and focal
-    length 1 % short. The estimate moves toward the truth."""
+    length 1 % short. fx, cx and cy move toward the truth (fy, which the 3 deg nod informs less
+    than the 5 deg sway informs fx, is not checked: after 6 pairs it has barely moved)."""
     import math
 
     from services.odometry.config import OdometryConfig
@@ -98,3 +114,13 @@ def test_flow_with_self_calibration_learns_a_misstated_camera_on_a_swaying_walk(
     err_est = np.array([est.fx_px - true.fx_px, est.cx_px - true.cx_px, est.cy_px - true.cy_px])
     assert np.all(np.abs(err_est) < np.abs(err_told)), (err_told, err_est, fo.calib.summary())
     assert np.linalg.norm(err_est) < 0.7 * np.linalg.norm(err_told)
+
+
+def test_self_calibration_refuses_carried_points():
+    import pytest
+
+    from services.odometry.config import OdometryConfig
+    from wayguide.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="self_calibrate and carry_points"):
+        OdometryConfig(self_calibrate=True, carry_points=True).validate()
