@@ -70,6 +70,10 @@ class OdometryConfig:
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it.
     self_calibrate: bool = False
+    #: Each flow step as the difference of two poses solved from the same points: the previous
+    #: frame's pose solved again from this frame's inliers (flow._pnp_step), so a point leaving
+    #: the set does not move the chain. Off: being measured.
+    same_set_steps: bool = False
     #: Sigma (px) of a Gaussian that smooths the image flow tracks (flow.prefilter; 0 = off).
     #: Optical flow on an under-sampled (aliased) image is biased toward whole-pixel motion
     #: ("peak locking", known from particle image velocimetry): the simulator's images are point

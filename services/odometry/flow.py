@@ -528,6 +528,16 @@ class FlowOdometry:
                                          ref_sigma_m=self._ref_sigma(P[inl], self.kf_sigma[good][inl]))
         T_kf_cur = se3.inv(T_cur_kf)
         T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
+        if cfg.same_set_steps and self.kf_stamp_ns != self.prev_stamp_ns and self.prev_depth is not None:
+            # the previous frame solved again from this frame's point set: the step is then the
+            # difference of two poses from the same points, and a point leaving the set (the
+            # image edge, an outlier) no longer moves the pose by what it had pulled
+            p_prev = self.tracks[good][inl]
+            z_prev = sample_depth(self.prev_depth, p_prev, cfg.min_depth_m, cfg.max_depth_m)
+            T_prev_kf = refine_with_depth(se3.inv(self.T_kf_prev), P[inl], p_prev, z_prev, self.intr,
+                                          dense=self._dense(self.kf_depth, self.prev_depth, int(inl.sum())),
+                                          ref_sigma_m=self._ref_sigma(P[inl], self.kf_sigma[good][inl]))
+            T_prev_cur = T_prev_kf @ T_kf_cur
         self.T_kf_prev = T_kf_cur
         # keep the inliers as tracks; outliers are reported (dynamic mask material)
         idx = np.flatnonzero(good)

@@ -173,3 +173,35 @@ def test_pnp_ransac_gives_the_same_pose_whatever_drew_from_opencvs_generator(cor
         fo.step(c0, d0, 0)
         poses.append(fo.step(c1, d1, FRAME_NS).T_prev_cur)
     assert np.array_equal(poses[0], poses[1])
+
+
+def test_same_set_steps_do_not_jump_when_points_leave(corridor):
+    """The keyframe's depth is 3 % long on the left half (a depth camera's error is partly the
+    same over a region); the chain is exact on the right. When the left tracks leave (as at an
+    image edge), the keyframe-relative pose jumps to the right half's answer, and the default
+    step carries that jump into the chain; a step solved from one point set in both frames
+    (``same_set_steps``) does not."""
+    intr, scene = corridor
+    poses = [se3.make(se3.exp_so3([0.0, math.radians(0.3 * i), 0.0]), [0.0, 0.0, 0.03 * i]) for i in range(8)]
+
+    def step_errors_deg(same: bool) -> list[float]:
+        fo = FlowOdometry(intr, OdometryConfig(same_set_steps=same, keyframe_min_ratio=0.0, min_points=5))
+        errs = []
+        for i, T in enumerate(poses):
+            c, d = scene.render(T)
+            if i == 0:
+                d = d.copy()
+                d[:, : intr.width // 2] *= 1.03
+            if i == 5:
+                fo._keep(fo.tracks, fo.tracks[:, 0] > intr.cx_px + 10)  # the left half leaves
+            r = fo.step(c, d, i * FRAME_NS)
+            if i > 0:
+                assert r.ok and fo.keyframes == 1
+                truth = se3.inv(poses[i - 1]) @ T
+                errs.append(se3.angle_deg(r.T_prev_cur[:3, :3].T @ truth[:3, :3]))
+        return errs
+
+    default, same = step_errors_deg(False), step_errors_deg(True)
+    assert default[4] > 0.2  # the jump, in the step where the points left
+    assert same[4] < 0.25 * default[4]
+    assert max(same[1:]) < 0.1
