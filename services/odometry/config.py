@@ -72,7 +72,8 @@ class OdometryConfig:
     self_calibrate: bool = False
     #: Each flow step as the difference of two poses solved from the same points: the previous
     #: frame's pose solved again from this frame's inliers (flow._pnp_step), so a point leaving
-    #: the set does not move the chain. Off: being measured.
+    #: the set does not move the chain. Off: 21 fresh walks 18 under 1 % drift against 17, mean
+    #: difference -0.01 +- 0.08 % (no change beyond the spread) for +2 ms per frame (README).
     same_set_steps: bool = False
     #: Sigma (px) of a Gaussian that smooths the image flow tracks (flow.prefilter; 0 = off).
     #: Optical flow on an under-sampled (aliased) image is biased toward whole-pixel motion
