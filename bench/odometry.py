@@ -104,8 +104,9 @@ def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
         r["fps"] = float(1000.0 / max(float(np.mean(t)), 1e-6))
         r["methods_chosen"] = dict(odos[m].chosen)
         r["invalid_frames"] = odos[m].invalid
-        r["wall_heading"] = odos[m].summary()["wall_heading"]
-        r["self_calibration"] = odos[m].summary()["self_calibration"]
+        summary = odos[m].summary()
+        r["wall_heading"] = summary["wall_heading"]
+        r["self_calibration"] = summary["self_calibration"]
         if r["self_calibration"] is not None:  # what the estimate should have found
             t, k = src.sim.true_intrinsics["front"], src.intrinsics
             r["self_calibration"]["true_offset_px"] = [round(float(a - b), 3) for a, b in (

@@ -70,7 +70,7 @@ HEAD_NOT_IN_VIEW_KEY = "+head_not_in_view"
 
 def status_key(result: FrameResult) -> str:
     """The frame's status as counted: with HEAD_NOT_IN_VIEW_KEY where head height is not in view."""
-    return result.status + (HEAD_NOT_IN_VIEW_KEY if getattr(result, "head_in_view", None) is False else "")
+    return result.status + (HEAD_NOT_IN_VIEW_KEY if result.head_in_view is False else "")
 
 
 # ------------------------------------------------------------------------------------------
@@ -281,7 +281,7 @@ class Scorer:
                 continue
             # Missed; an overhang missed with head height out of view is one the user was told is
             # not checked (a box or a pole at the feet is not excused by it)
-            rec["missed_head_not_in_view"] += int(t["kind"] == "overhang" and getattr(result, "head_in_view", None) is False)
+            rec["missed_head_not_in_view"] += int(t["kind"] == "overhang" and result.head_in_view is False)
             if len(self.missed_examples) < 40:
                 self.missed_examples.append({"seq": seq, "kind": t.get("subtype") or t["kind"], "ahead_m": round(d, 3),
                                              "status": status_key(result),

@@ -29,7 +29,6 @@ import numpy as np
 
 from services.odometry import dense as dn
 from services.odometry import pose as se3
-from services.odometry.selfcal import IntrinsicsCalibrator
 from services.odometry.config import OdometryConfig
 from services.odometry.inputs import Intrinsics
 
@@ -193,7 +192,7 @@ def huber_weights(r_sigmas: np.ndarray) -> np.ndarray:
 
 
 def whiten_rank_one(r: np.ndarray, J: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per point, whiten residuals of covariance ``I + a a^T`` (``r``: n x m, ``J``: n x m x 6,
+    """Per point, whiten residuals of covariance ``I + a a^T`` (``r``: n x m, ``J``: n x m x p,
     ``a``: n x m): multiply by ``(I + a a^T)^(-1/2) = I - c a a^T``, c = (1 - 1/sqrt(1+|a|^2)) / |a|^2."""
     a2 = np.einsum("ni,ni->n", a, a)
     c = np.where(a2 > 1e-12, (1.0 - 1.0 / np.sqrt(1.0 + a2)) / np.maximum(a2, 1e-12), 0.5)
@@ -298,7 +297,11 @@ class FlowOdometry:
         self.mode = mode
         self.orb = cv2.ORB_create(self.cfg.orb_features)
         #: online intrinsics (option): kept over resets, the camera does not change with the track
-        self.calib = IntrinsicsCalibrator(intr) if self.cfg.self_calibrate and mode == "pnp" else None
+        self.calib = None
+        if self.cfg.self_calibrate and mode == "pnp":
+            from services.odometry.selfcal import IntrinsicsCalibrator  # it builds on this module
+
+            self.calib = IntrinsicsCalibrator(intr)
         self.reset()
 
     def reset(self) -> None:
@@ -522,10 +525,11 @@ class FlowOdometry:
         inl &= ~dynamic
         if inl.sum() < cfg.min_inliers:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "too few static points (dynamic scene)")
+        ref_sigma = self._ref_sigma(P[inl], self.kf_sigma[good][inl])
         if cfg.refine_depth:
             T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr,
                                          dense=self._dense(self.kf_depth, depth_m, int(inl.sum())),
-                                         ref_sigma_m=self._ref_sigma(P[inl], self.kf_sigma[good][inl]))
+                                         ref_sigma_m=ref_sigma)
         T_kf_cur = se3.inv(T_cur_kf)
         T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
         if cfg.same_set_steps and self.kf_stamp_ns != self.prev_stamp_ns and self.prev_depth is not None:
@@ -536,7 +540,7 @@ class FlowOdometry:
             z_prev = sample_depth(self.prev_depth, p_prev, cfg.min_depth_m, cfg.max_depth_m)
             T_prev_kf = refine_with_depth(se3.inv(self.T_kf_prev), P[inl], p_prev, z_prev, self.intr,
                                           dense=self._dense(self.kf_depth, self.prev_depth, int(inl.sum())),
-                                          ref_sigma_m=self._ref_sigma(P[inl], self.kf_sigma[good][inl]))
+                                          ref_sigma_m=ref_sigma)
             T_prev_cur = T_prev_kf @ T_kf_cur
         self.T_kf_prev = T_kf_cur
         # keep the inliers as tracks; outliers are reported (dynamic mask material)

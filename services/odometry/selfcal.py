@@ -32,6 +32,7 @@ import math
 import numpy as np
 
 from services.odometry import pose as se3
+from services.odometry.flow import PIXEL_SIGMA_PX, backproject, project, whiten_rank_one
 from wayguide.geometry import Intrinsics
 
 log = logging.getLogger(__name__)
@@ -59,22 +60,17 @@ POSE_DAMPING = 1e-9
 MIN_POINTS = 40
 #: Residuals beyond this many sigmas (after the pose fit) are outliers and left out.
 OUTLIER_SIGMAS = 3.0
-#: Pixel noise of a track (px), as the refinement assumes (flow.PIXEL_SIGMA_PX).
-PIXEL_SIGMA_PX = 1.0
 
 
 def _residuals(xi: np.ndarray, k: np.ndarray, T0: np.ndarray, uv_kf: np.ndarray, z_kf: np.ndarray,
                p_now: np.ndarray, z_now: np.ndarray, sig_now: np.ndarray) -> np.ndarray:
     """Per point [du, dv, dz] (px, px, sigmas of the new depth) for the pose exp(xi) T0 and the
     intrinsics k = (fx, fy, cx, cy); n x 3."""
-    fx, fy, cx, cy = k
-    P = np.column_stack([(uv_kf[:, 0] - cx) * z_kf / fx, (uv_kf[:, 1] - cy) * z_kf / fy, z_kf])
+    intr = Intrinsics(0, 0, *(float(v) for v in k))
     T = se3.exp_se3(xi) @ T0
-    X = P @ T[:3, :3].T + T[:3, 3]
-    z = np.maximum(X[:, 2], 1e-6)
-    r = np.empty((len(P), 3))
-    r[:, 0] = (fx * X[:, 0] / z + cx - p_now[:, 0]) / PIXEL_SIGMA_PX
-    r[:, 1] = (fy * X[:, 1] / z + cy - p_now[:, 1]) / PIXEL_SIGMA_PX
+    X = backproject(uv_kf, z_kf, intr) @ T[:3, :3].T + T[:3, 3]
+    r = np.empty((len(X), 3))
+    r[:, :2] = (project(X, intr) - p_now) / PIXEL_SIGMA_PX
     r[:, 2] = np.where(z_now > 0, (X[:, 2] - z_now) / sig_now, 0.0)
     return r
 
@@ -128,10 +124,7 @@ class IntrinsicsCalibrator:
              - _residuals(np.zeros(6), k, T_cur_kf, uv_kf, z_kf - dz, *args[3:])) / (2 * dz)[:, None]
         a *= sig_kf[:, None]
         # whiten each point's residuals with its keyframe depth error marginalised (I + a a^T)
-        a2 = np.einsum("ni,ni->n", a, a)
-        c = np.where(a2 > 1e-12, (1.0 - 1.0 / np.sqrt(1.0 + a2)) / np.maximum(a2, 1e-12), 0.5)
-        r_w = r0 - (c * np.einsum("ni,ni->n", a, r0))[:, None] * a
-        J_w = J - c[:, None, None] * a[:, :, None] * np.einsum("ni,nik->nk", a, J)[:, None, :]
+        r_w, J_w = whiten_rank_one(r0, J, a)
         has_z = z_now > 0
         r_w[~has_z, 2] = 0.0
         J_w[~has_z, 2, :] = 0.0
