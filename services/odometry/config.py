@@ -20,8 +20,16 @@ class OdometryConfig:
     max_depth_m: float = 8.0  # depth error grows with z^2; beyond ~8 m it is too coarse for odometry
 
     # --- method 2: tracked features + flow + depth ---------------------------------------
-    max_features: int = 250
-    min_feature_distance_px: int = 12
+    #: Corners per keyframe (goodFeaturesToTrack) and their spacing. Each keyframe's pose error,
+    #: the step of the heading's random walk, is partly the noise of its points (keyframe depth,
+    #: tracking), which averages down with their number: 250 corners 12 px apart (~160 with depth
+    #: per keyframe) gave 0.10 / 0.075 deg per sqrt(m) on tuning street 102 / corridor 104; with
+    #: the self-calibration, 1500 corners 6 px apart (~950 with depth) 0.054 on street 102, 1000
+    #: corners 8 px apart 0.062 / 0.044 (3 runs each).
+    #: 40 fresh walks: 36 -> 38 under 1 % drift, worst 2.73 -> 1.54 %, for 7 -> 16 ms per frame
+    #: (services/odometry/README.md, "More corners").
+    max_features: int = 1500
+    min_feature_distance_px: int = 6
     feature_quality: float = 0.005
     lk_window_px: int = 15
     lk_levels: int = 3
@@ -53,6 +61,7 @@ class OdometryConfig:
     #: with the new keyframe's depth, started again when it no longer fits) instead of taking a
     #: new one from the new depth (flow.py, _new_keyframe). Off: tuning walks 0.75 -> 0.48 % mean
     #: drift, but no change on 40 fresh walks (better on 19, worse on 21; services/odometry/README.md).
+    #: Needs self_calibrate = false (a carried point keeps its old ray).
     carry_points: bool = False
     #: Each track's chained flow is refined against the keyframe's image (flow.py, _track). Off:
     #: it removes a slow walk's bias in the unit scene (test_odometry_tracks.py) but made no
@@ -68,8 +77,12 @@ class OdometryConfig:
     #: services/odometry/README.md). Off takes the chain's own rotation whatever the gyro says.
     gyro_gate: bool = True
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
-    #: the reported calibration is the prior, the estimate moves at most 2 % from it.
-    self_calibrate: bool = False
+    #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
+    #: 2026-12-14, with the 1500 corners: once their number averages the points' own noise, the
+    #: intrinsics' error (the same for every point) is what is left of the heading's random walk.
+    #: 40 fresh walks with 1500 corners: 38 under 1 % with it, 32 without (README). Alone, with
+    #: 250 corners, it was no better (32 of 40 against 36). Cannot be combined with carry_points.
+    self_calibrate: bool = True
     #: Each flow step as the difference of two poses solved from the same points: the previous
     #: frame's pose solved again from this frame's inliers (flow._pnp_step), so a point leaving
     #: the set does not move the chain. Off: 21 fresh walks 18 under 1 % drift against 17, mean

@@ -49,7 +49,7 @@ def test_slow_walk_is_not_shortened_by_chained_flow(slow_walk):
 
 def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk):
     intr, frames, truth = slow_walk
-    fo = FlowOdometry(intr, OdometryConfig(carry_points=True, keyframe_tracking=True))
+    fo = FlowOdometry(intr, OdometryConfig(carry_points=True, keyframe_tracking=True, self_calibrate=False))
     for i in range(10):
         c, d = frames[i]
         assert fo.step(c, d, i * FRAME_NS).ok
@@ -65,8 +65,9 @@ def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk)
     carried = slice(0, n_tracked)
     P, sig = fo.kf_P[carried], fo.kf_sigma[carried]
     # every carried point is where this frame's depth puts it (the moved one too: started again)
-    u = np.round(fo.tracks[carried, 0]).astype(int)
-    v = np.round(fo.tracks[carried, 1]).astype(int)
+    # (clipped: a track at row 239.6 rounds off the 240-row image)
+    u = np.clip(np.round(fo.tracks[carried, 0]).astype(int), 0, d.shape[1] - 1)
+    v = np.clip(np.round(fo.tracks[carried, 1]).astype(int), 0, d.shape[0] - 1)
     assert np.all(np.abs(P[:, 2] - d[v, u]) < 3 * depth_sigma_m(d[v, u]) + 0.01)
     # fused with the first keyframe's depth: less noise than one measurement, down to the floor
     assert np.median(sig / depth_sigma_m(P[:, 2])) < 0.8
