@@ -108,9 +108,9 @@ def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
         r["wall_heading"] = summary["wall_heading"]
         r["self_calibration"] = summary["self_calibration"]
         if r["self_calibration"] is not None:  # what the estimate should have found
-            t, k = src.sim.true_intrinsics["front"], src.intrinsics
-            r["self_calibration"]["true_offset_px"] = [round(float(a - b), 3) for a, b in (
-                (t.fx_px, k.fx_px), (t.fy_px, k.fy_px), (t.cx_px, k.cx_px), (t.cy_px, k.cy_px))]
+            true_k, told_k = src.sim.true_intrinsics["front"], src.intrinsics
+            r["self_calibration"]["true_offset_px"] = [
+                round(float(getattr(true_k, n) - getattr(told_k, n)), 3) for n in ("fx_px", "fy_px", "cx_px", "cy_px")]
         rows.append(r)
     print(f"  {scenario}:{seed} {len(stamps)} frames, {dist:.1f} m, {time.time() - t0:.0f} s", flush=True)
     return {"walk": f"{scenario}:{seed}", "rows": rows}

@@ -135,11 +135,11 @@ class IntrinsicsCalibrator:
         H = J_w.T @ J_w
         g = J_w.T @ r_w
         Hpp, Hpk, Hkk = H[:6, :6], H[:6, 6:], H[6:, 6:]
-        try:
-            Hpp_inv_Hpk = np.linalg.solve(Hpp + POSE_DAMPING * np.eye(6), Hpk)
-            Hpp_inv_gp = np.linalg.solve(Hpp + POSE_DAMPING * np.eye(6), g[:6])
+        try:  # one solve for both right-hand sides (the pose-intrinsics block and the gradient)
+            sol = np.linalg.solve(Hpp + POSE_DAMPING * np.eye(6), np.column_stack([Hpk, g[:6]]))
         except np.linalg.LinAlgError:
             return False
+        Hpp_inv_Hpk, Hpp_inv_gp = sol[:, :4], sol[:, 4]
         H_red = (Hkk - Hpk.T @ Hpp_inv_Hpk) / INFO_DEFLATION
         g_red = (g[6:] - Hpk.T @ Hpp_inv_gp) / INFO_DEFLATION
         if not (np.all(np.isfinite(H_red)) and np.all(np.isfinite(g_red))):
@@ -154,17 +154,17 @@ class IntrinsicsCalibrator:
         self.k = self.k0 + off
         self.pairs += 1
         if self.pairs % 50 == 0:
-            sig = np.sqrt(np.diag(np.linalg.inv(A)))
             log.debug("self-calibration after %d pairs: offset fx %+.2f fy %+.2f cx %+.2f cy %+.2f px "
-                      "(sigma %.2f %.2f %.2f %.2f)", self.pairs, *off, *sig)
+                      "(sigma %.2f %.2f %.2f %.2f)", self.pairs, *off, *self.sigma_px())
         return True
 
+    def sigma_px(self) -> np.ndarray:
+        """1-sigma of the estimate (fx, fy, cx, cy) in px: the prior and the pairs' information."""
+        return np.sqrt(np.diag(np.linalg.inv(self.prior_info + self.info)))
+
     def summary(self) -> dict:
-        A = self.prior_info + self.info
-        sig = np.sqrt(np.diag(np.linalg.inv(A)))
-        off = self.offset_px()
-        return {"pairs": self.pairs, "offset_px": [round(float(v), 3) for v in off],
-                "sigma_px": [round(float(v), 3) for v in sig]}
+        return {"pairs": self.pairs, "offset_px": [round(float(v), 3) for v in self.offset_px()],
+                "sigma_px": [round(float(v), 3) for v in self.sigma_px()]}
 
 
 __all__ = ["IntrinsicsCalibrator"]
