@@ -99,6 +99,8 @@ class OdometryConfig:
     #: -0.050 -> -0.017 px per track), but the drift of 16 tuning walks did not change (mean
     #: 0.63 -> 0.61 %, better on 10, worse on 6, +-0.14 % standard error; services/odometry/README.md).
     track_prefilter_sigma_px: float = 0.0
+    #: experimental: each track's keyframe depth fused with the depth measured at it in every frame
+    fuse_track_depth: bool = False
 
     # --- method 1: X-shape ----------------------------------------------------------------
     xshape_points: int = 41  # samples per diagonal of the X

@@ -311,6 +311,7 @@ class FlowOdometry:
         self.prev_stamp_ns: int | None = None
         self.kf_P = np.zeros((0, 3))  # 3-D of each track in the keyframe
         self.kf_sigma = np.zeros(0)  # the noise of each kf_P's depth (m)
+        self.kf_sigma0 = np.zeros(0)  # one measurement's noise of each (fuse_track_depth's floor)
         self.kf_uv = np.zeros((0, 2), np.float32)  # where each track was first seen
         self.tracks = np.zeros((0, 2), np.float32)  # where each track is in the previous frame
         self.kf_count = 0
@@ -381,6 +382,7 @@ class FlowOdometry:
         self.kf_uv = self.tracks.copy()
         self.kf_P = np.vstack([P_c, backproject(pts[ok], z[ok], self.intr)])
         self.kf_sigma = np.concatenate([sig_f, depth_sigma_m(z[ok])])
+        self.kf_sigma0 = self.kf_sigma.copy()
         self.kf_count = len(self.tracks)
         self.kf_depth = depth
         self.kf_gray = gray
@@ -473,6 +475,7 @@ class FlowOdometry:
         self.tracks = tracked[keep]
         self.kf_P = self.kf_P[keep]
         self.kf_sigma = self.kf_sigma[keep]
+        self.kf_sigma0 = self.kf_sigma0[keep]
         self.kf_uv = self.kf_uv[keep]
 
     def _gyro_disagrees_deg(self, T_prev_cur: np.ndarray, R_prev_cur_gyro: np.ndarray | None) -> float | None:
@@ -526,6 +529,7 @@ class FlowOdometry:
         if inl.sum() < cfg.min_inliers:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "too few static points (dynamic scene)")
         ref_sigma = self._ref_sigma(P[inl], self.kf_sigma[good][inl])
+        zi = z_now[inl]
         if cfg.refine_depth:
             T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr,
                                          dense=self._dense(self.kf_depth, depth_m, int(inl.sum())),
@@ -543,6 +547,8 @@ class FlowOdometry:
                                           ref_sigma_m=ref_sigma)
             T_prev_cur = T_prev_kf @ T_kf_cur
         self.T_kf_prev = T_kf_cur
+        if cfg.fuse_track_depth:
+            self._fuse_depth(np.flatnonzero(good)[inl], p[inl], zi, depth_sigma_m(np.where(zi > 0, zi, 1.0)), T_kf_cur)
         # keep the inliers as tracks; outliers are reported (dynamic mask material)
         idx = np.flatnonzero(good)
         keep = np.zeros(len(tracked), bool)
@@ -551,6 +557,32 @@ class FlowOdometry:
         self._keep(tracked, keep)
         n_inl = int(inl.sum())
         return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers)
+
+    def _fuse_depth(self, idx: np.ndarray, p: np.ndarray, z_now: np.ndarray, sig_now: np.ndarray,
+                    T_kf_cur: np.ndarray) -> None:
+        """Fuse the depth measured now at each inlier track (carried into the keyframe by the pose
+        just solved) into its keyframe point, along the point's own keyframe ray: by the end of a
+        keyframe a point's depth is the average of ~10 measurements instead of one. The noise is
+        not taken below CARRIED_SIGMA_FLOOR of one measurement's (part of a depth camera's error
+        repeats from frame to frame); a measurement that disagrees with the point by more than
+        CARRIED_GATE_SIGMA (a body moved, the track slid onto another surface) is not fused."""
+        has = z_now > 0
+        if not has.any():
+            return
+        idx, p, z_now, sig_now = idx[has], p[has], z_now[has], sig_now[has]
+        P = self.kf_P[idx]
+        ray = P / np.maximum(P[:, 2:3], 1e-6)  # (x/z, y/z, 1)
+        X = backproject(p, z_now, self.intr) @ T_kf_cur[:3, :3].T + T_kf_cur[:3, 3]
+        z_k = np.einsum("ni,ni->n", X, ray) / np.einsum("ni,ni->n", ray, ray)  # nearest point of the ray
+        sig = self.kf_sigma[idx]
+        ok = np.abs(z_k - P[:, 2]) < CARRIED_GATE_SIGMA * np.hypot(sig, sig_now)
+        w0, w1 = 1.0 / sig**2, 1.0 / sig_now**2
+        z_f = (P[:, 2] * w0 + z_k * w1) / (w0 + w1)
+        floor = CARRIED_SIGMA_FLOOR * self.kf_sigma0[idx]
+        sig_f = np.maximum(1.0 / np.sqrt(w0 + w1), floor)
+        i = idx[ok]
+        self.kf_P[i] = ray[ok] * z_f[ok, None]
+        self.kf_sigma[i] = sig_f[ok]
 
     def _ref_sigma(self, P: np.ndarray, sigma_m: np.ndarray | None = None) -> np.ndarray | None:
         """The depth noise of reference points (``sigma_m`` where known, e.g. fused carried points;

@@ -119,3 +119,60 @@ def test_prefilter_setting_is_checked():
         OdometryConfig(track_prefilter_sigma_px=-1.0).validate()
     with pytest.raises(ConfigError, match="expected 0 <= sigma"):
         OdometryConfig(track_prefilter_sigma_px=10.0).validate()
+
+
+def _noisy_walk(n_frames: int, seed: int = 5):
+    """A walk down the room, 2 cm per frame, with depth noise of the odometry's own model."""
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=3, front_m=30.0), intr)
+    rng = np.random.default_rng(seed)
+    truth = [se3.make(np.eye(3), [0.0, 0.0, 0.02 * i]) for i in range(n_frames)]
+    frames = []
+    for T in truth:
+        c, d = scene.render(T)
+        noisy = np.where(d > 0, d + rng.standard_normal(d.shape).astype(np.float32) * depth_sigma_m(d).astype(np.float32), 0)
+        frames.append((c, noisy.astype(np.float32), d))
+    return intr, frames
+
+
+def test_track_depth_fused_over_the_keyframe_frames_is_closer_to_the_truth():
+    # each frame measures the depth at every track again: by the end of a keyframe each point's
+    # depth averages those measurements, so the noise that once turned into pose error shrinks
+    intr, frames = _noisy_walk(12)
+    errs = {}
+    for fuse in (False, True):
+        fo = FlowOdometry(intr, OdometryConfig(fuse_track_depth=fuse, self_calibrate=False))
+        for i, (c, d, _) in enumerate(frames):
+            assert fo.step(c, d, i * FRAME_NS).ok
+        assert fo.keyframes == 1  # all frames on the first keyframe
+        d0 = frames[0][2]
+        u = np.clip(np.round(fo.kf_uv[:, 0]).astype(int), 0, d0.shape[1] - 1)
+        v = np.clip(np.round(fo.kf_uv[:, 1]).astype(int), 0, d0.shape[0] - 1)
+        errs[fuse] = float(np.sqrt(np.mean((fo.kf_P[:, 2] - d0[v, u]) ** 2)))
+        if fuse:
+            # the noise each point carries fell, but not below the floor
+            ratio = fo.kf_sigma / fo.kf_sigma0
+            assert np.median(ratio) < 0.8 and ratio.min() >= 0.5 - 1e-9
+    assert errs[True] < errs[False] / 1.5
+
+
+def test_a_depth_that_disagrees_with_the_point_is_not_fused():
+    intr, frames = _noisy_walk(3)
+    fo = FlowOdometry(intr, OdometryConfig(fuse_track_depth=True, self_calibrate=False))
+    for i in range(2):
+        c, d, _ = frames[i]
+        assert fo.step(c, d, i * FRAME_NS).ok
+    P0, s0 = fo.kf_P.copy(), fo.kf_sigma.copy()
+    idx = np.arange(len(P0))
+    # the depth now puts every point 1 m farther than it is (a body in front of it moved away)
+    z_far = fo.kf_P[:, 2] + 1.0
+    fo._fuse_depth(idx, project_kf(fo, intr), z_far, depth_sigma_m(z_far), np.eye(4))
+    assert np.allclose(fo.kf_P, P0) and np.allclose(fo.kf_sigma, s0)
+    # ... and a consistent one is
+    fo._fuse_depth(idx, project_kf(fo, intr), fo.kf_P[:, 2] + 0.001, depth_sigma_m(fo.kf_P[:, 2]), np.eye(4))
+    assert np.all(fo.kf_sigma < s0)
+
+
+def project_kf(fo, intr):
+    P = fo.kf_P
+    return np.column_stack([intr.fx_px * P[:, 0] / P[:, 2] + intr.cx_px, intr.fy_px * P[:, 1] / P[:, 2] + intr.cy_px])
