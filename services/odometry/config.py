@@ -99,7 +99,14 @@ class OdometryConfig:
     #: -0.050 -> -0.017 px per track), but the drift of 16 tuning walks did not change (mean
     #: 0.63 -> 0.61 %, better on 10, worse on 6, +-0.14 % standard error; services/odometry/README.md).
     track_prefilter_sigma_px: float = 0.0
-    #: experimental: each track's keyframe depth fused with the depth measured at it in every frame
+    #: Each track's keyframe depth fused with the depth measured at it in every later frame of
+    #: the keyframe (flow._fuse_depth; along its keyframe ray, gated, floored at half one
+    #: measurement's noise). A PnP against noisy 3-D points is biased at second order: taken apart
+    #: against the truth (bench/odometry_errors.py) the keyframe depth's part of the summed yaw
+    #: error fell 3x (street 103 -1.54 -> -0.55 deg, street 19 -0.55 -> -0.16), and six tuning
+    #: streets' mean drift 0.70 -> 0.52 %; but on 20 fresh streets and crowds it made no difference
+    #: beyond the spread (17 of 20 under 1 % against 19, mean +0.03 +- 0.09 %; street 22 0.48 ->
+    #: 1.94 %; services/odometry/README.md, "Track depth fused"), so it is an option, off.
     fuse_track_depth: bool = False
 
     # --- method 1: X-shape ----------------------------------------------------------------
