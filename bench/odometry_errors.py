@@ -33,8 +33,9 @@ sys.path.insert(0, str(REPO))
 
 from services.odometry import pose as se3  # noqa: E402
 from services.odometry.config import OdometryConfig  # noqa: E402
+from services.odometry.flow import backproject, project  # noqa: E402
 from services.odometry.fusion import Odometer  # noqa: E402
-from services.odometry.inputs import Intrinsics  # noqa: E402
+from services.odometry.inputs import SimulatedWalk  # noqa: E402
 
 #: Tracks further than this from their true projection are a lost track or a moving body, not
 #: the small systematic error this looks for.
@@ -58,10 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     overrides = parse_overrides(a.set)
-    cfg = OdometryConfig(**overrides)
-    cfg.validate()
+    cfg = OdometryConfig(**overrides)  # (parse_overrides validated it)
     cv2.setNumThreads(1)
-    from services.capture.sim import Simulator
     from services.capture.sim.render import DepthNoise
 
     true_depth: dict[str, np.ndarray] = {}
@@ -72,10 +71,10 @@ def main(argv: list[str] | None = None) -> int:
         return apply(self, depth_m, *args, **kw)
 
     DepthNoise.apply = keep_truth
-    sim = Simulator(a.scenario, seed=a.seed, duration_s=a.duration)
-    k, kt = sim.intrinsics["front"], sim.true_intrinsics["front"]
+    src = SimulatedWalk(a.scenario, a.seed, a.duration)
+    kt = src.sim.true_intrinsics["front"]
     K = np.array([[kt.fx_px, 0, kt.cx_px], [0, kt.fy_px, kt.cy_px], [0, 0, 1.0]])
-    odo = Odometer(Intrinsics(k.width, k.height, k.fx_px, k.fy_px, k.cx_px, k.cy_px), cfg, "auto")
+    odo = Odometer(src.intrinsics, cfg, "auto")
     fl = odo.flow
     kfs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     last = None
@@ -83,28 +82,23 @@ def main(argv: list[str] | None = None) -> int:
     track_rows: list[np.ndarray] = []
     t0 = time.time()
 
-    def bp(uv, z):
-        return np.column_stack([(uv[:, 0] - kt.cx_px) / kt.fx_px * z, (uv[:, 1] - kt.cy_px) / kt.fy_px * z, z])
-
     def solve(P3, p2, T_true):
         rv0, _ = cv2.Rodrigues(T_true[:3, :3])
         _, rv, tv = cv2.solvePnP(P3, p2, K, None, rv0.copy(), T_true[:3, 3].copy().reshape(3, 1), True,
                                  cv2.SOLVEPNP_ITERATIVE)
         return [*np.degrees(se3.log_so3(cv2.Rodrigues(rv)[0] @ T_true[:3, :3].T)), *(tv.ravel() - T_true[:3, 3])]
 
-    for f in sim.frames():
-        tr = f.truth
-        T = se3.make(se3.R_from_quat(tr["orientation_xyzw"]), tr["position_m"])
-        depth = f.depth_mm.astype(np.float32) * np.float32(sim.depth_units_m)
-        imu = [(int(s), tuple(ac), tuple(g)) for s, ac, g in f.imu]
+    for f in src.frames():
+        T = f.truth
         kf_before = fl.keyframes
-        odo.process(f.color_bgr, depth, int(f.stamp_ns), imu)
+        odo.process(f.color_bgr, f.depth_m, f.stamp_ns, f.imu)
         if fl.keyframes != kf_before and last is not None:
             uv0, uv1, zn, zt, Tck, pr = last
-            solves.append(solve(bp(uv0, zt), uv1, Tck) + solve(bp(uv0, zn), pr, Tck) + solve(bp(uv0, zn), uv1, Tck))
+            P_true, P_odo = backproject(uv0, zt, kt), backproject(uv0, zn, kt)
+            solves.append(solve(P_true, uv1, Tck) + solve(P_odo, pr, Tck) + solve(P_odo, uv1, Tck))
         kfs.setdefault(fl.kf_stamp_ns, (true_depth["z"], T))
         last = None
-        if fl.kf_stamp_ns == int(f.stamp_ns) or len(fl.tracks) < 6:
+        if fl.kf_stamp_ns == f.stamp_ns or len(fl.tracks) < 6:
             continue
         zk, Tk = kfs[fl.kf_stamp_ns]
         uv0, uv1 = fl.kf_uv.astype(np.float64), fl.tracks.astype(np.float64)
@@ -115,14 +109,14 @@ def main(argv: list[str] | None = None) -> int:
         zt = cv2.remap(zk, uv0[:, 0].astype(np.float32).reshape(-1, 1), uv0[:, 1].astype(np.float32).reshape(-1, 1),
                        cv2.INTER_LINEAR).ravel().astype(np.float64)
         Tck = se3.inv(T) @ Tk
-        X = bp(uv0, zt) @ Tck[:3, :3].T + Tck[:3, 3]
-        pr = np.column_stack([kt.fx_px * X[:, 0] / X[:, 2] + kt.cx_px, kt.fy_px * X[:, 1] / X[:, 2] + kt.cy_px])
+        X = backproject(uv0, zt, kt) @ Tck[:3, :3].T + Tck[:3, 3]
+        pr = project(X, kt)
         err = uv1 - pr
         ok &= (np.linalg.norm(err, axis=1) < MAX_TRACK_ERROR_PX) & (X[:, 2] > 0)
         if ok.sum() < 6:
             continue
         last = (uv0[ok], uv1[ok], fl.kf_P[ok, 2].astype(np.float64), zt[ok], Tck, pr[ok])
-        age = int(round((f.stamp_ns - fl.kf_stamp_ns) / (1e9 / sim.params.fps)))
+        age = int(round((f.stamp_ns - fl.kf_stamp_ns) / (1e9 / src.sim.params.fps)))
         track_rows.append(np.column_stack([np.full(ok.sum(), age), uv1[ok], err[ok]]))
     S = np.array(solves)
     rows = np.concatenate(track_rows)

@@ -125,6 +125,14 @@ def sample_depth(depth_m: np.ndarray, pts: np.ndarray, min_m: float, max_m: floa
     return np.where(ok & inside, z, 0.0)
 
 
+def fuse_depth_m(z0: np.ndarray, sigma0: np.ndarray, z1: np.ndarray,
+                 sigma1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse-variance fusion of two depths of each point: (depth, its sigma); sigma1 = inf
+    where there is no second measurement (the first is kept)."""
+    w0, w1 = 1.0 / sigma0**2, 1.0 / sigma1**2
+    return (z0 * w0 + z1 * w1) / (w0 + w1), 1.0 / np.sqrt(w0 + w1)
+
+
 def backproject(pts: np.ndarray, z: np.ndarray, intr: Intrinsics) -> np.ndarray:
     return np.column_stack([(pts[:, 0] - intr.cx_px) * z / intr.fx_px, (pts[:, 1] - intr.cy_px) * z / intr.fy_px, z])
 
@@ -360,9 +368,8 @@ class FlowOdometry:
             off_px = np.linalg.norm(project(P_c, self.intr) - c_uv, axis=1)
             fits = (off_px < CARRIED_MAX_OFF_PX) & (~has | (np.abs(P_c[:, 2] - z_m)
                                                             < CARRIED_GATE_SIGMA * np.hypot(sig_c, sig_m)))
-            w_c, w_m = 1.0 / sig_c**2, np.where(has, 1.0 / sig_m**2, 0.0)
-            z_f = (P_c[:, 2] * w_c + z_m * w_m) / (w_c + w_m)
-            sig_f = np.maximum(1.0 / np.sqrt(w_c + w_m), CARRIED_SIGMA_FLOOR * depth_sigma_m(z_f))
+            z_f, sig_f = fuse_depth_m(P_c[:, 2], sig_c, z_m, np.where(has, sig_m, np.inf))
+            sig_f = np.maximum(sig_f, CARRIED_SIGMA_FLOOR * depth_sigma_m(z_f))
             P_c = P_c * (z_f / P_c[:, 2])[:, None]  # along the point's own ray: its bearing is kept
             again = ~fits & has
             P_c[again] = backproject(c_uv[again], z_m[again], self.intr)
@@ -529,7 +536,6 @@ class FlowOdometry:
         if inl.sum() < cfg.min_inliers:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "too few static points (dynamic scene)")
         ref_sigma = self._ref_sigma(P[inl], self.kf_sigma[good][inl])
-        zi = z_now[inl]
         if cfg.refine_depth:
             T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr,
                                          dense=self._dense(self.kf_depth, depth_m, int(inl.sum())),
@@ -548,6 +554,7 @@ class FlowOdometry:
             T_prev_cur = T_prev_kf @ T_kf_cur
         self.T_kf_prev = T_kf_cur
         if cfg.fuse_track_depth:
+            zi = z_now[inl]
             self._fuse_depth(np.flatnonzero(good)[inl], p[inl], zi, depth_sigma_m(np.where(zi > 0, zi, 1.0)), T_kf_cur)
         # keep the inliers as tracks; outliers are reported (dynamic mask material)
         idx = np.flatnonzero(good)
@@ -576,10 +583,8 @@ class FlowOdometry:
         z_k = np.einsum("ni,ni->n", X, ray) / np.einsum("ni,ni->n", ray, ray)  # nearest point of the ray
         sig = self.kf_sigma[idx]
         ok = np.abs(z_k - P[:, 2]) < CARRIED_GATE_SIGMA * np.hypot(sig, sig_now)
-        w0, w1 = 1.0 / sig**2, 1.0 / sig_now**2
-        z_f = (P[:, 2] * w0 + z_k * w1) / (w0 + w1)
-        floor = CARRIED_SIGMA_FLOOR * self.kf_sigma0[idx]
-        sig_f = np.maximum(1.0 / np.sqrt(w0 + w1), floor)
+        z_f, sig_f = fuse_depth_m(P[:, 2], sig, z_k, sig_now)
+        sig_f = np.maximum(sig_f, CARRIED_SIGMA_FLOOR * self.kf_sigma0[idx])
         i = idx[ok]
         self.kf_P[i] = ray[ok] * z_f[ok, None]
         self.kf_sigma[i] = sig_f[ok]

@@ -7,7 +7,7 @@ import pytest
 
 from services.odometry import pose as se3
 from services.odometry.config import OdometryConfig
-from services.odometry.flow import FlowOdometry, depth_sigma_m, prefilter, to_gray
+from services.odometry.flow import FlowOdometry, depth_sigma_m, prefilter, project, to_gray
 from wayguide.errors import ConfigError
 from services.odometry.synth import Plane, Scene, default_intrinsics, room
 
@@ -166,13 +166,9 @@ def test_a_depth_that_disagrees_with_the_point_is_not_fused():
     idx = np.arange(len(P0))
     # the depth now puts every point 1 m farther than it is (a body in front of it moved away)
     z_far = fo.kf_P[:, 2] + 1.0
-    fo._fuse_depth(idx, project_kf(fo, intr), z_far, depth_sigma_m(z_far), np.eye(4))
+    fo._fuse_depth(idx, project(fo.kf_P, intr), z_far, depth_sigma_m(z_far), np.eye(4))
     assert np.allclose(fo.kf_P, P0) and np.allclose(fo.kf_sigma, s0)
     # ... and a consistent one is
-    fo._fuse_depth(idx, project_kf(fo, intr), fo.kf_P[:, 2] + 0.001, depth_sigma_m(fo.kf_P[:, 2]), np.eye(4))
+    fo._fuse_depth(idx, project(fo.kf_P, intr), fo.kf_P[:, 2] + 0.001, depth_sigma_m(fo.kf_P[:, 2]), np.eye(4))
     assert np.all(fo.kf_sigma < s0)
 
-
-def project_kf(fo, intr):
-    P = fo.kf_P
-    return np.column_stack([intr.fx_px * P[:, 0] / P[:, 2] + intr.cx_px, intr.fy_px * P[:, 1] / P[:, 2] + intr.cy_px])
