@@ -3,12 +3,19 @@
     .venv/bin/python bench/odometry_errors.py --scenario street --seed 19 [--duration 58] [--set k=v ...]
 
 Runs the automatic odometry on one simulated walk and, at the end of every keyframe (the pose
-that is chained), solves the keyframe -> frame pose again three ways against the simulator's
-truth, with the true intrinsics and a plain PnP (no weights, so the inputs are what differs):
+that is chained), solves the keyframe -> frame pose again against the simulator's truth, with
+the true intrinsics, from the points whose tracks are within MAX_TRACK_ERROR_PX of their true
+projection and off depth edges, three ways:
 
 - tracking only: the true keyframe depth, the tracks as flow found them;
 - depth only: the keyframe depth as the odometry holds it, the true projections of the points;
-- both: the odometry's depth and tracks.
+- both: the odometry's depth and tracks;
+
+each with a plain PnP (no weights, so the inputs are what differs) and with the odometry's own
+refinement (``est_*``: flow.refine_with_depth with the configured noise model, no depth of the
+new frame). Then ``all_inliers``: the refinement as the odometry ran it, on all its inliers with
+its own intrinsics and the new frame's depth (it reproduces ``actual``, the pose the odometry
+chained), which shows what the points left out above (moving bodies, slid tracks) do.
 
 Their rotation errors summed over the keyframes show which input makes a steady heading error
 (camera y is the yaw; pitch and roll are levelled by gravity later). Also the tracks' error
@@ -33,7 +40,7 @@ sys.path.insert(0, str(REPO))
 
 from services.odometry import pose as se3  # noqa: E402
 from services.odometry.config import OdometryConfig  # noqa: E402
-from services.odometry.flow import backproject, project  # noqa: E402
+from services.odometry.flow import backproject, project, refine_with_depth, sample_depth  # noqa: E402
 from services.odometry.fusion import Odometer  # noqa: E402
 from services.odometry.inputs import SimulatedWalk  # noqa: E402
 
@@ -44,6 +51,10 @@ MAX_TRACK_ERROR_PX = 3.0
 #: depth at the sub-pixel position is not defined.
 EDGE_SPREAD = 0.02
 AGES = (1, 3, 6, 10, 15, 20)
+#: Gauss-Newton iterations of the re-solves (they start at the truth and converge in ~3).
+RESOLVE_ITERATIONS = 10
+SOLVES = ("tracking_only", "depth_only", "both", "est_tracking_only", "est_depth_only", "est_both", "all_inliers",
+          "actual")
 COLUMNS_PX = ((0, 213), (213, 427), (427, 640))
 
 
@@ -88,14 +99,29 @@ def main(argv: list[str] | None = None) -> int:
                                  cv2.SOLVEPNP_ITERATIVE)
         return [*np.degrees(se3.log_so3(cv2.Rodrigues(rv)[0] @ T_true[:3, :3].T)), *(tv.ravel() - T_true[:3, 3])]
 
+    def error(T, T_true):
+        return [*np.degrees(se3.log_so3(T[:3, :3] @ T_true[:3, :3].T)), *(T[:3, 3] - T_true[:3, 3])]
+
+    def refine(T_true, P3, p2, z_now, intr, sigma):
+        T = refine_with_depth(T_true, P3, p2, z_now, intr, RESOLVE_ITERATIONS, ref_sigma_m=sigma,
+                              joint_depth=cfg.joint_keyframe_depth, pixel_sigma_px=cfg.track_sigma_px,
+                              depth_noise_scale=cfg.depth_noise_scale)
+        return error(T, T_true)
+
     for f in src.frames():
         T = f.truth
         kf_before = fl.keyframes
         odo.process(f.color_bgr, f.depth_m, f.stamp_ns, f.imu)
         if fl.keyframes != kf_before and last is not None:
-            uv0, uv1, zn, zt, Tck, pr = last
+            uv0, uv1, zn, zt, Tck, pr, sig, full = last
             P_true, P_odo = backproject(uv0, zt, kt), backproject(uv0, zn, kt)
-            solves.append(solve(P_true, uv1, Tck) + solve(P_odo, pr, Tck) + solve(P_odo, uv1, Tck))
+            no_z = np.zeros(len(uv0))
+            row = solve(P_true, uv1, Tck) + solve(P_odo, pr, Tck) + solve(P_odo, uv1, Tck)
+            row += refine(Tck, P_true, uv1, no_z, kt, None) + refine(Tck, P_odo, pr, no_z, kt, sig)
+            row += refine(Tck, P_odo, uv1, no_z, kt, sig)
+            kP, kuv, ksig, kz, kintr, T_kf_prev = full
+            row += refine(Tck, kP, kuv, kz, kintr, ksig if cfg.ref_depth_noise else None) + error(se3.inv(T_kf_prev), Tck)
+            solves.append(row)
         kfs.setdefault(fl.kf_stamp_ns, (true_depth["z"], T))
         last = None
         if fl.kf_stamp_ns == f.stamp_ns or len(fl.tracks) < 6:
@@ -115,7 +141,9 @@ def main(argv: list[str] | None = None) -> int:
         ok &= (np.linalg.norm(err, axis=1) < MAX_TRACK_ERROR_PX) & (X[:, 2] > 0)
         if ok.sum() < 6:
             continue
-        last = (uv0[ok], uv1[ok], fl.kf_P[ok, 2].astype(np.float64), zt[ok], Tck, pr[ok])
+        full = (fl.kf_P.copy(), uv1, fl.kf_sigma.copy(), sample_depth(f.depth_m, uv1, cfg.min_depth_m, cfg.max_depth_m),
+                fl.intr, fl.T_kf_prev.copy())
+        last = (uv0[ok], uv1[ok], fl.kf_P[ok, 2].astype(np.float64), zt[ok], Tck, pr[ok], fl.kf_sigma[ok], full)
         age = int(round((f.stamp_ns - fl.kf_stamp_ns) / (1e9 / src.sim.params.fps)))
         track_rows.append(np.column_stack([np.full(ok.sum(), age), uv1[ok], err[ok]]))
     S = np.array(solves)
@@ -124,11 +152,11 @@ def main(argv: list[str] | None = None) -> int:
            "note": "sums over the keyframes of the keyframe -> frame rotation error (deg, camera x / y (yaw) / z)"}
     print(f"{a.scenario} {a.seed}: {len(S)} keyframes, {time.time() - t0:.0f} s; rotation error summed over them "
           f"(deg; camera y = yaw), and its rms per keyframe")
-    for i, name in enumerate(("tracking_only", "depth_only", "both")):
+    for i, name in enumerate(SOLVES):
         rot = S[:, 6 * i: 6 * i + 3]
         out[name] = {"rot_sum_deg": rot.sum(0).round(4).tolist(), "yaw_rms_deg": float(np.sqrt((rot[:, 1] ** 2).mean())),
                      "trans_sum_m": S[:, 6 * i + 3: 6 * i + 6].sum(0).round(4).tolist()}
-        print(f"  {name:14s} pitch {rot[:, 0].sum():+.3f}  yaw {rot[:, 1].sum():+.3f}  roll {rot[:, 2].sum():+.3f}"
+        print(f"  {name:17s} pitch {rot[:, 0].sum():+.3f}  yaw {rot[:, 1].sum():+.3f}  roll {rot[:, 2].sum():+.3f}"
               f"  | yaw rms {out[name]['yaw_rms_deg']:.4f}")
     out["track_error_by_age"] = {}
     for age in AGES:

@@ -108,6 +108,24 @@ class OdometryConfig:
     #: beyond the spread (17 of 20 under 1 % against 19, mean +0.03 +- 0.09 %; street 22 0.48 ->
     #: 1.94 %; services/odometry/README.md, "Track depth fused"), so it is an option, off.
     fuse_track_depth: bool = False
+    #: The refinement estimates each keyframe point's depth with the pose (flow.refine_with_depth,
+    #: joint_depth: a two-view bundle adjustment with the measured depth as prior) instead of
+    #: marginalising it at its measured value; needs ref_depth_noise. With the noise model below
+    #: at its measured values (0.5 px, 1.7) it takes the keyframe depth's part out of the chained
+    #: poses' summed yaw error (bench/odometry_errors.py: street 103 -1.18 -> -0.22 deg, crowd 3
+    #: -1.01 -> -0.67, what is left there being tracks on people), but on 20 fresh streets and
+    #: crowds the drift did not change (16 of 20 under 1 % either way, mean +0.02 +- 0.09 %) and
+    #: the distance error grew (mean 0.15 -> 0.21 %, +0.063 +- 0.009), so it is an option, off
+    #: (services/odometry/README.md, "The keyframe depth estimated with the pose").
+    joint_keyframe_depth: bool = False
+    #: The refinement's noise model: a track's pixel noise (the tracks' rms error against the
+    #: simulator's truth is 0.2 px one frame old and 0.5 px at 10 frames, a keyframe's end), and
+    #: the depth noise as this multiple of flow.depth_sigma_m, the D455's z^2 law at a surface
+    #: facing the camera (the simulator's depth at the tracks errs 1.73x that, rms; 1.6-1.7x
+    #: robustly: the noise grows at grazing incidence on facades and the ground). The defaults are
+    #: the model the marginalised refinement was tuned with.
+    track_sigma_px: float = 1.0
+    depth_noise_scale: float = 1.0
 
     # --- method 1: X-shape ----------------------------------------------------------------
     xshape_points: int = 41  # samples per diagonal of the X
@@ -152,6 +170,11 @@ class OdometryConfig:
         if not 0 <= self.track_prefilter_sigma_px <= MAX_PREFILTER_SIGMA_PX:
             raise ConfigError(f"config [odometry].track_prefilter_sigma_px: expected 0 <= sigma <= "
                               f"{MAX_PREFILTER_SIGMA_PX}, got {self.track_prefilter_sigma_px}")
+        if not (self.track_sigma_px > 0 and self.depth_noise_scale > 0):
+            raise ConfigError(f"config [odometry]: expected track_sigma_px > 0 and depth_noise_scale > 0, got "
+                              f"{self.track_sigma_px}, {self.depth_noise_scale}")
+        if self.joint_keyframe_depth and not self.ref_depth_noise:
+            raise ConfigError("config [odometry]: joint_keyframe_depth needs ref_depth_noise (expected it true)")
         if self.fit_width_px < 40:
             raise ConfigError(f"config [odometry].fit_width_px: expected >= 40, got {self.fit_width_px}")
         if self.self_calibrate and self.carry_points:

@@ -211,7 +211,8 @@ def whiten_rank_one(r: np.ndarray, J: np.ndarray, a: np.ndarray) -> tuple[np.nda
 
 def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.ndarray, intr: Intrinsics,
                       iterations: int = REFINE_ITERATIONS, dense: tuple | None = None,
-                      ref_sigma_m: np.ndarray | None = None) -> np.ndarray:
+                      ref_sigma_m: np.ndarray | None = None, joint_depth: bool = False,
+                      pixel_sigma_px: float = PIXEL_SIGMA_PX, depth_noise_scale: float = 1.0) -> np.ndarray:
     """Gauss-Newton on reprojection (px) + depth measured now at the track (m), Huber-weighted.
 
     ``z_now`` is 0 where the new frame has no depth at the track. ``dense``: (reference points,
@@ -223,19 +224,33 @@ def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.nda
     are whitened with that shared error marginalised out (covariance I + a a^T). Without it a far
     point (sigma 14 cm at 8 m) is trusted like a near one, and its depth error, the same in every
     frame of the keyframe, turns into a pose error that grows with the baseline.
+
+    ``joint_depth`` (with ``ref_sigma_m``): each point's depth along its keyframe ray is estimated
+    with the pose instead (one unknown per point, its measured depth the prior, eliminated by its
+    Schur complement): a two-view bundle adjustment. The marginalised form linearises every point
+    at its measured depth, and a pose fitted to points that are all a little off in depth is
+    biased at second order in the depth noise (errors in variables); the joint estimate is not,
+    provided the noises are right: ``pixel_sigma_px`` the tracks' and ``depth_noise_scale`` times
+    ``ref_sigma_m`` (and the depth now) the depth's. The first iteration is the marginalised one.
     """
     if dense is not None:
         iterations = max(iterations, DENSE_ITERATIONS)
     T = T.copy()
     fx, fy = intr.fx_px, intr.fy_px
     has_z = z_now > 0
-    sig_z = depth_sigma_m(np.where(has_z, z_now, 1.0))
+    sig_z = depth_noise_scale * depth_sigma_m(np.where(has_z, z_now, 1.0))
+    joint = joint_depth and ref_sigma_m is not None
+    if ref_sigma_m is not None:
+        ref_sigma_m = depth_noise_scale * ref_sigma_m
+        ray = P / np.maximum(P[:, 2:3], 1e-6)  # the point's keyframe ray, z = 1
+    d_m = np.zeros(len(P))  # joint: each point's depth correction along its ray
     for it in range(iterations):
-        RP = P @ T[:3, :3].T
+        Pc = P + ray * d_m[:, None] if joint else P
+        RP = Pc @ T[:3, :3].T
         X = RP + T[:3, 3]
         x, y, z = X[:, 0], X[:, 1], np.maximum(X[:, 2], 1e-6)
         uv = np.column_stack([fx * x / z + intr.cx_px, fy * y / z + intr.cy_px])
-        r_uv = (uv - p) / PIXEL_SIGMA_PX
+        r_uv = (uv - p) / pixel_sigma_px
         # d(uv)/dX
         Ju = np.zeros((len(P), 2, 3))
         Ju[:, 0, 0] = fx / z
@@ -248,33 +263,47 @@ def refine_with_depth(T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.nda
         Jx[:, 0, 4], Jx[:, 0, 5] = X[:, 2], -X[:, 1]
         Jx[:, 1, 3], Jx[:, 1, 5] = -X[:, 2], X[:, 0]
         Jx[:, 2, 3], Jx[:, 2, 4] = X[:, 1], -X[:, 0]
-        J_uv = np.einsum("nij,njk->nik", Ju, Jx) / PIXEL_SIGMA_PX  # n x 2 x 6
+        J_uv = np.einsum("nij,njk->nik", Ju, Jx) / pixel_sigma_px  # n x 2 x 6
         r_z = np.where(has_z, (X[:, 2] - z_now) / sig_z, 0.0)
         J_z = Jx[:, 2, :] / sig_z[:, None] * has_z[:, None]
         if ref_sigma_m is None:
             res = np.concatenate([r_uv.reshape(-1), r_z])
             J = np.concatenate([J_uv.reshape(-1, 6), J_z])
+            w = huber_weights(res)
+            H, g = J.T @ (J * w[:, None]), J.T @ (w * res)
         else:
-            # the point moved along its ray by one unit of depth: dX = R P / P_z
-            dX = RP / np.maximum(P[:, 2:3], 1e-6)
-            a = np.column_stack([np.einsum("nij,nj->ni", Ju, dX) / PIXEL_SIGMA_PX,
-                                 np.where(has_z, dX[:, 2] / sig_z, 0.0)]) * ref_sigma_m[:, None]
-            r3, J3 = whiten_rank_one(np.column_stack([r_uv, r_z]),
-                                     np.concatenate([J_uv, J_z[:, None, :]], axis=1), a)
-            res, J = r3.reshape(-1), J3.reshape(-1, 6)
-        w = huber_weights(res)
+            # the point moved along its ray by one metre of depth: dX = R ray
+            dX = ray @ T[:3, :3].T
+            jd = np.column_stack([np.einsum("nij,nj->ni", Ju, dX) / pixel_sigma_px,
+                                  np.where(has_z, dX[:, 2] / sig_z, 0.0)])  # n x 3
+            r3, J3 = np.column_stack([r_uv, r_z]), np.concatenate([J_uv, J_z[:, None, :]], axis=1)
+            if joint:
+                w3 = huber_weights(r3)
+                r_p = d_m / ref_sigma_m  # the depth's prior
+                w_p = huber_weights(r_p)
+                H_pd = np.einsum("nik,ni,ni->nk", J3, w3, jd)
+                H_dd = np.einsum("ni,ni,ni->n", jd, w3, jd) + w_p / ref_sigma_m**2
+                g_d = np.einsum("ni,ni,ni->n", jd, w3, r3) + w_p * r_p / ref_sigma_m
+                # the depths eliminated: Schur complement of their (diagonal) block
+                H = np.einsum("nik,ni,nil->kl", J3, w3, J3) - np.einsum("nk,nl->kl", H_pd / H_dd[:, None], H_pd)
+                g = np.einsum("nik,ni,ni->k", J3, w3, r3) - H_pd.T @ (g_d / H_dd)
+            else:
+                r3, J3 = whiten_rank_one(r3, J3, jd * ref_sigma_m[:, None])
+                res, J = r3.reshape(-1), J3.reshape(-1, 6)
+                w = huber_weights(res)
+                H, g = J.T @ (J * w[:, None]), J.T @ (w * res)
         if dense is not None:
             src, surf, weight = dense
             r_d, J_d = dn.point_to_plane(T, src, surf, dn.gate_m(it), depth_sigma_m)
-            res, J = np.concatenate([res, r_d]), np.concatenate([J, J_d])
-            w = np.concatenate([w, weight * huber_weights(r_d)])
-        H = J.T @ (J * w[:, None])
-        g = J.T @ (w * res)
+            w_d = weight * huber_weights(r_d)
+            H, g = H + J_d.T @ (J_d * w_d[:, None]), g + J_d.T @ (w_d * r_d)
         try:
             dx = -np.linalg.solve(H + 1e-6 * np.eye(6), g)
         except np.linalg.LinAlgError:
             break
         T = se3.exp_se3(dx) @ T
+        if joint:
+            d_m = d_m - (g_d + H_pd @ dx) / H_dd
         if np.linalg.norm(dx) < 1e-7 and (dense is None or dn.gate_m(it) == dn.GATE_MIN_M):
             break
     return T
@@ -537,9 +566,8 @@ class FlowOdometry:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "too few static points (dynamic scene)")
         ref_sigma = self._ref_sigma(P[inl], self.kf_sigma[good][inl])
         if cfg.refine_depth:
-            T_cur_kf = refine_with_depth(T_cur_kf, P[inl], p[inl], z_now[inl], self.intr,
-                                         dense=self._dense(self.kf_depth, depth_m, int(inl.sum())),
-                                         ref_sigma_m=ref_sigma)
+            T_cur_kf = self._refine(T_cur_kf, P[inl], p[inl], z_now[inl], self._dense(self.kf_depth, depth_m, int(inl.sum())),
+                                    ref_sigma)
         T_kf_cur = se3.inv(T_cur_kf)
         T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
         if cfg.same_set_steps and self.kf_stamp_ns != self.prev_stamp_ns and self.prev_depth is not None:
@@ -548,9 +576,8 @@ class FlowOdometry:
             # image edge, an outlier) no longer moves the pose by what it had pulled
             p_prev = self.tracks[good][inl]
             z_prev = sample_depth(self.prev_depth, p_prev, cfg.min_depth_m, cfg.max_depth_m)
-            T_prev_kf = refine_with_depth(se3.inv(self.T_kf_prev), P[inl], p_prev, z_prev, self.intr,
-                                          dense=self._dense(self.kf_depth, self.prev_depth, int(inl.sum())),
-                                          ref_sigma_m=ref_sigma)
+            T_prev_kf = self._refine(se3.inv(self.T_kf_prev), P[inl], p_prev, z_prev,
+                                     self._dense(self.kf_depth, self.prev_depth, int(inl.sum())), ref_sigma)
             T_prev_cur = T_prev_kf @ T_kf_cur
         self.T_kf_prev = T_kf_cur
         if cfg.fuse_track_depth:
@@ -588,6 +615,14 @@ class FlowOdometry:
         i = idx[ok]
         self.kf_P[i] = ray[ok] * z_f[ok, None]
         self.kf_sigma[i] = sig_f[ok]
+
+    def _refine(self, T: np.ndarray, P: np.ndarray, p: np.ndarray, z_now: np.ndarray, dense: tuple | None,
+                ref_sigma_m: np.ndarray | None) -> np.ndarray:
+        """refine_with_depth with this odometry's intrinsics and noise model."""
+        cfg = self.cfg
+        return refine_with_depth(T, P, p, z_now, self.intr, dense=dense, ref_sigma_m=ref_sigma_m,
+                                 joint_depth=cfg.joint_keyframe_depth, pixel_sigma_px=cfg.track_sigma_px,
+                                 depth_noise_scale=cfg.depth_noise_scale)
 
     def _ref_sigma(self, P: np.ndarray, sigma_m: np.ndarray | None = None) -> np.ndarray | None:
         """The depth noise of reference points (``sigma_m`` where known, e.g. fused carried points;
@@ -633,9 +668,8 @@ class FlowOdometry:
             return None
         if cfg.refine_depth:
             z1 = sample_depth(depth_m, p1[ok], cfg.min_depth_m, cfg.max_depth_m)
-            T_cur_prev = refine_with_depth(T_cur_prev, P[inl], p1[ok][inl], z1[inl], self.intr,
-                                           dense=self._dense(self.prev_depth, depth_m, int(inl.sum())),
-                                           ref_sigma_m=self._ref_sigma(P[inl]))
+            T_cur_prev = self._refine(T_cur_prev, P[inl], p1[ok][inl], z1[inl],
+                                      self._dense(self.prev_depth, depth_m, int(inl.sum())), self._ref_sigma(P[inl]))
         n_inl, n_all = int(inl.sum()), int(ok.sum())
         reason = "flow lost: ORB matching"
         if cfg.guided_retrack:
@@ -697,8 +731,7 @@ class FlowOdometry:
         Pg, pg = P_all[inl], p_all[inl]
         if cfg.refine_depth:
             z1 = sample_depth(depth_m, pg, cfg.min_depth_m, cfg.max_depth_m)
-            T = refine_with_depth(T, Pg, pg, z1, intr, dense=self._dense(self.prev_depth, depth_m, len(Pg)),
-                                  ref_sigma_m=self._ref_sigma(Pg))
+            T = self._refine(T, Pg, pg, z1, self._dense(self.prev_depth, depth_m, len(Pg)), self._ref_sigma(Pg))
         return T, int(inl.sum()), len(P_all)
 
     def _paper_rotate_only(self, R_kf_cur: np.ndarray) -> None:

@@ -52,3 +52,60 @@ def test_accounting_for_the_keyframe_depth_noise_makes_the_step_more_accurate():
     (t_without, r_without), (t_with, r_with) = rms
     assert t_with < 0.9 * t_without, rms
     assert r_with < 0.9 * r_without, rms
+
+
+def _street_pair(rng, intr, depth_noise_scale):
+    """Exact tracks of a lopsided street (a near facade on the left, a far one on the right, the
+    ground), the camera pitched down 12 deg, 0.5 m forward and a small turn; the keyframe depths
+    measured once with ``depth_noise_scale`` times the D455's noise."""
+    n = 600
+    left = np.column_stack([np.full(n // 2, -2.5), rng.uniform(-2, 1.6, n // 2), rng.uniform(1, 9, n // 2)])
+    right = np.column_stack([np.full(n // 6, 4.0), rng.uniform(-2, 1.6, n // 6), rng.uniform(2, 9, n // 6)])
+    ground = np.column_stack([rng.uniform(-2.5, 4, n // 3), np.full(n // 3, 1.6), rng.uniform(1, 9, n // 3)])
+    R_pitch = se3.exp_so3(np.array([-math.radians(12.0), 0.0, 0.0]))
+    P_true = np.vstack([left, right, ground]) @ R_pitch.T
+    T_true = se3.make(se3.exp_so3(np.array([0.0, math.radians(0.5), 0.0])), -(R_pitch @ np.array([0.0, 0.0, 0.5])))
+    X = P_true @ T_true[:3, :3].T + T_true[:3, 3]
+    uv0, uv1 = project(P_true, intr), project(X, intr)
+    inside = np.all((uv0 > 0) & (uv0 < [intr.width, intr.height]) & (uv1 > 0) & (uv1 < [intr.width, intr.height]), axis=1)
+    keep = inside & (P_true[:, 2] > 0.5) & (P_true[:, 2] < 8.0) & (X[:, 2] > 0.5)
+    P_true, uv1 = P_true[keep], uv1[keep]
+    z_ref = P_true[:, 2] + rng.normal(0, 1, len(P_true)) * depth_noise_scale * depth_sigma_m(P_true[:, 2])
+    return P_true * (z_ref / P_true[:, 2])[:, None], uv1, T_true
+
+
+def test_joint_depth_halves_the_heading_bias_of_noisy_keyframe_depth():
+    """Zero-mean depth noise on a lopsided scene turns the step the same way every time (errors in
+    variables): the pose fitted to points all a little off in depth. Estimating each depth with
+    the pose (joint_depth) removes much of it; the marginalised form keeps it."""
+    intr = default_intrinsics(640, 480)
+    rng = np.random.default_rng(5)
+    yaw = []
+    for _ in range(150):
+        P, uv1, T_true = _street_pair(rng, intr, 3.0)
+        no_z, sig = np.zeros(len(P)), depth_sigma_m(P[:, 2])
+        row = []
+        for joint in (False, True):
+            T = refine_with_depth(T_true, P, uv1, no_z, intr, 10, ref_sigma_m=sig, joint_depth=joint,
+                                  pixel_sigma_px=0.5, depth_noise_scale=3.0)
+            row.append(math.degrees(se3.log_so3(T[:3, :3] @ T_true[:3, :3].T)[1]))
+        yaw.append(row)
+    yaw = np.array(yaw)
+    bias, se = yaw.mean(0), yaw.std(0) / math.sqrt(len(yaw))
+    assert bias[0] < -5 * se[0], (bias, se)  # the marginalised form: a steady turn
+    assert abs(bias[1]) < 0.7 * abs(bias[0]), (bias, se)
+
+
+def test_joint_depth_starts_as_the_marginalised_form():
+    """Its first iteration (every depth at its measured value) is the rank-one whitening's step."""
+    intr = default_intrinsics(640, 480)
+    rng = np.random.default_rng(2)
+    P, uv1, T_true = _street_pair(rng, intr, 1.0)
+    start = se3.exp_se3(np.array([0.002, -0.001, 0.003, 0.0005, -0.0003, 0.0002])) @ T_true
+    sig = depth_sigma_m(P[:, 2])
+    z_now = (P @ T_true[:3, :3].T + T_true[:3, 3])[:, 2]
+    a, b = (refine_with_depth(start, P, uv1, z_now, intr, 1, ref_sigma_m=sig, joint_depth=j) for j in (False, True))
+    assert np.allclose(a, b, atol=1e-9)
+    # ... and it then moves on to its own solution
+    c, d = (refine_with_depth(start, P, uv1, z_now, intr, 10, ref_sigma_m=sig, joint_depth=j) for j in (False, True))
+    assert not np.allclose(c, d, atol=1e-9)

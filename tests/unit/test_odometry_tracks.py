@@ -172,3 +172,25 @@ def test_a_depth_that_disagrees_with_the_point_is_not_fused():
     fo._fuse_depth(idx, project(fo.kf_P, intr), fo.kf_P[:, 2] + 0.001, depth_sigma_m(fo.kf_P[:, 2]), np.eye(4))
     assert np.all(fo.kf_sigma < s0)
 
+
+
+def test_joint_keyframe_depth_settings_are_checked():
+    with pytest.raises(ConfigError, match="joint_keyframe_depth needs ref_depth_noise"):
+        OdometryConfig(joint_keyframe_depth=True, ref_depth_noise=False).validate()
+    with pytest.raises(ConfigError, match="track_sigma_px > 0"):
+        OdometryConfig(track_sigma_px=0.0).validate()
+    with pytest.raises(ConfigError, match="depth_noise_scale > 0"):
+        OdometryConfig(depth_noise_scale=-1.0).validate()
+
+
+def test_joint_keyframe_depth_walks_the_noisy_room_as_far_as_the_truth():
+    # the option through the whole flow step (RANSAC, the speed gate, the refinement): the noisy
+    # walk's 0.22 m within 1 cm, and each step solved differently from the marginalised form
+    intr, frames = _noisy_walk(12)
+    ends = {}
+    for joint in (False, True):
+        cfg = OdometryConfig(joint_keyframe_depth=joint, track_sigma_px=0.5, depth_noise_scale=1.0, self_calibrate=False)
+        fo, T = _chain(intr, [(c, d) for c, d, _ in frames], cfg)
+        ends[joint] = T
+        assert abs(T[2, 3] - 0.02 * (len(frames) - 1)) < 0.01, T[:3, 3]
+    assert not np.allclose(ends[False], ends[True], atol=1e-9)
