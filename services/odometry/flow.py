@@ -80,6 +80,14 @@ GYRO_GATE_SHARE = 0.1
 #: position, so few pyramid levels; a refinement farther than the gate from it found another corner.
 KEYFRAME_LK_LEVELS = 1
 KEYFRAME_REFINE_GATE_PX = 2.0
+#: gyro_rotation_consensus: the translation found with the gyro's rotation is the world's only
+#: if it continues the last step within this speed (m/s) times the frame interval: a head's
+#: velocity changes by ~0.1 m/s in a frame and a step's own noise is ~0.1 m/s; a body's own
+#: motion (a person walking, ~1 m/s) is 3 cm per frame off.
+STEP_CONTINUITY_MPS = 0.4
+#: ... judged by the last step solved within this long (s): a walker's velocity holds over a
+#: stride's half (~0.3 s), not over seconds.
+LAST_STEP_MAX_S = 0.3
 #: A point carried across keyframes (carry_points) is fused with each new keyframe's depth, but
 #: its depth noise is not taken to fall below this share of one measurement's: a depth camera's
 #: error is partly the same from frame to frame (its calibration, the surface's texture), which
@@ -169,6 +177,42 @@ def pnp_ransac(P: np.ndarray, p: np.ndarray, intr: Intrinsics, reproj_px: float,
     err = np.linalg.norm(project(P @ T[:3, :3].T + T[:3, 3], intr) - p, axis=1)
     front = (P @ T[:3, :3].T + T[:3, 3])[:, 2] > 0
     return T, (err < reproj_px) & front
+
+
+def translation_ransac(P: np.ndarray, p: np.ndarray, R_cur_ref: np.ndarray, intr: Intrinsics, reproj_px: float,
+                       iterations: int = RANSAC_ITERATIONS) -> tuple[np.ndarray | None, np.ndarray]:
+    """T_cur_ref with its rotation given (the gyro's): the translation from pairs of points (each
+    3-D -> 2-D match is two equations linear in t), the largest consensus, then least squares on
+    it. Inlier mask as pnp_ransac's."""
+    n = len(P)
+    if n < 6:
+        return None, np.zeros(n, bool)
+    X = P @ R_cur_ref.T
+    x = (p[:, 0] - intr.cx_px) / intr.fx_px
+    y = (p[:, 1] - intr.cy_px) / intr.fy_px
+    # t_x - x t_z = x X_z - X_x ; t_y - y t_z = y X_z - X_y
+    A = np.zeros((n, 2, 3))
+    A[:, 0, 0], A[:, 0, 2] = 1.0, -x
+    A[:, 1, 1], A[:, 1, 2] = 1.0, -y
+    b = np.column_stack([x * X[:, 2] - X[:, 0], y * X[:, 2] - X[:, 1]])
+    rng = np.random.default_rng(RANSAC_SEED)
+    best, best_n = None, 0
+
+    def consensus(t):
+        Xc = X + t
+        err = np.linalg.norm(project(Xc, intr) - p, axis=1)
+        return (err < reproj_px) & (Xc[:, 2] > 0)
+
+    for _ in range(iterations):
+        i, j = rng.choice(n, 2, replace=False)
+        t, *_ = np.linalg.lstsq(np.vstack([A[i], A[j]]), np.concatenate([b[i], b[j]]), rcond=None)
+        inl = consensus(t)
+        if inl.sum() > best_n:
+            best, best_n = inl, int(inl.sum())
+    if best is None or best_n < 6:
+        return None, np.zeros(n, bool)
+    t, *_ = np.linalg.lstsq(A[best].reshape(-1, 3), b[best].reshape(-1), rcond=None)
+    return se3.make(R_cur_ref, t), consensus(t)
 
 
 def track_forward_backward(img0: np.ndarray, img1: np.ndarray, p0: np.ndarray, guess: np.ndarray | None,
@@ -359,6 +403,9 @@ class FlowOdometry:
         self.T_kf_prev = np.eye(4)
         self.R_kf_prev_gyro = np.eye(3)
         self.resets = 0
+        self.last_step_t: np.ndarray | None = None  # the last solved step's translation (prev frame)
+        self.last_step_dt_s = 0.0
+        self.last_step_ns = 0
         self.keyframes = 0
 
     # -- features -------------------------------------------------------------------------
@@ -476,6 +523,8 @@ class FlowOdometry:
                 self._calibrate(depth_m)
             self._new_keyframe(gray, depth_m, stamp_ns, keep, carry=flowed and cfg.carry_points)
         self._remember(gray, raw, depth_m, stamp_ns)
+        if res.ok and res.T_prev_cur is not None:  # kept over refused steps (for LAST_STEP_MAX_S)
+            self.last_step_t, self.last_step_dt_s, self.last_step_ns = res.T_prev_cur[:3, 3].copy(), dt_s, stamp_ns
         return res
 
     def _calibrate(self, depth_m: np.ndarray) -> None:
@@ -541,19 +590,38 @@ class FlowOdometry:
         if T_cur_kf is None or inl.sum() < cfg.min_inliers:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "PnP found no consistent motion")
         off_deg = self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T_cur_kf), R_gate)
+        gyro_rotated = False  # the consensus was sought again with the gyro's rotation
         if off_deg is not None:
             # the points that agree most turn off the gyro: they are on a body moving past (it
             # fills the view when the walker is slow). The second consensus among the rest is
             # the world if it turns as the gyro does
             rest = np.flatnonzero(~inl)
             T2, inl2 = pnp_ransac(P[rest], p[rest], self.intr, cfg.ransac_reproj_px)
-            if T2 is None or inl2.sum() < cfg.min_inliers or \
-                    self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T2), R_gate) is not None:
+            second_ok = T2 is not None and inl2.sum() >= cfg.min_inliers and \
+                self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T2), R_gate) is None
+            if second_ok and cfg.gyro_rotation_consensus and self._continues_last_step(T2, dt_s) is False:
+                # people coming towards the walker turn with the gyro as the world does: a second
+                # consensus that does not continue the last step is theirs
+                second_ok = False
+            if second_ok:
+                T_cur_kf, inl = T2, np.zeros(len(P), bool)
+                inl[rest[inl2]] = True
+            elif cfg.gyro_rotation_consensus:
+                # ... or the first consensus was a mix of the world and such a body (its rotation
+                # slid along the yaw / sideways-step ambiguity of a short baseline): with the
+                # rotation taken from the gyro, the world and the body differ in translation, and
+                # the world is the consensus that continues the last step
+                R_cur_kf = (self.T_kf_prev[:3, :3] @ R_gate).T
+                T3, inl3 = translation_ransac(P, p, R_cur_kf, self.intr, cfg.ransac_reproj_px)
+                if T3 is None or inl3.sum() < cfg.min_inliers or self._continues_last_step(T3, dt_s) is not True:
+                    return FlowResult(False, None, 0.0, int(inl.sum()), n_good,
+                                      f"the tracked points turn {off_deg:.1f} deg off the gyro (a moving body)",
+                                      moving_body=True)
+                T_cur_kf, inl, gyro_rotated = T3, inl3, True
+            else:
                 return FlowResult(False, None, 0.0, int(inl.sum()), n_good,
                                   f"the tracked points turn {off_deg:.1f} deg off the gyro (a moving body)",
                                   moving_body=True)
-            T_cur_kf, inl = T2, np.zeros(len(P), bool)
-            inl[rest[inl2]] = True
         z_now = sample_depth(depth_m, p, cfg.min_depth_m, cfg.max_depth_m)
         # speed gate: a point whose depth now disagrees with the motion by more than a walker could
         # move since the keyframe is on a dynamic body
@@ -570,6 +638,16 @@ class FlowOdometry:
                                     ref_sigma)
         T_kf_cur = se3.inv(T_cur_kf)
         T_prev_cur = se3.inv(self.T_kf_prev) @ T_kf_cur
+        if gyro_rotated:
+            # the refinement frees the rotation again: if it goes back off the gyro (or the step
+            # off the last one), the points that agreed with the gyro's rotation were not enough to
+            # hold it, and the step is refused
+            off2_deg = self._gyro_disagrees_deg(T_prev_cur, R_gate)
+            if off2_deg is not None or self._continues_last_step(T_cur_kf, dt_s) is not True:
+                why = f"turn {off2_deg:.1f} deg off the gyro" if off2_deg is not None else \
+                    "break off the last step"
+                return FlowResult(False, None, 0.0, int(inl.sum()), n_good,
+                                  f"the tracked points {why} (a moving body)", moving_body=True)
         if cfg.same_set_steps and self.kf_stamp_ns != self.prev_stamp_ns and self.prev_depth is not None:
             # the previous frame solved again from this frame's point set: the step is then the
             # difference of two poses from the same points, and a point leaving the set (the
@@ -591,6 +669,17 @@ class FlowOdometry:
         self._keep(tracked, keep)
         n_inl = int(inl.sum())
         return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers)
+
+    def _continues_last_step(self, T_cur_kf: np.ndarray, dt_s: float) -> bool | None:
+        """Whether the step to ``T_cur_kf`` is within STEP_CONTINUITY_MPS * dt of the last step
+        solved (scaled to this frame's interval); None with none in the last LAST_STEP_MAX_S (no
+        way to tell the world from a body by it then)."""
+        now_ns = (self.prev_stamp_ns or 0) + dt_s * 1e9
+        if self.last_step_t is None or now_ns - self.last_step_ns > LAST_STEP_MAX_S * 1e9:
+            return None
+        pred = self.last_step_t * (dt_s / max(self.last_step_dt_s, 1e-3))
+        t = (se3.inv(self.T_kf_prev) @ se3.inv(T_cur_kf))[:3, 3]
+        return float(np.linalg.norm(t - pred)) <= STEP_CONTINUITY_MPS * dt_s
 
     def _fuse_depth(self, idx: np.ndarray, p: np.ndarray, z_now: np.ndarray, sig_now: np.ndarray,
                     T_kf_cur: np.ndarray) -> None:

@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from services.odometry import pose as se3
-from services.odometry.flow import depth_sigma_m, project, refine_with_depth, whiten_rank_one
+from services.odometry.flow import depth_sigma_m, project, refine_with_depth, translation_ransac, whiten_rank_one
 from services.odometry.synth import default_intrinsics
 
 
@@ -109,3 +109,29 @@ def test_joint_depth_starts_as_the_marginalised_form():
     # ... and it then moves on to its own solution
     c, d = (refine_with_depth(start, P, uv1, z_now, intr, 10, ref_sigma_m=sig, joint_depth=j) for j in (False, True))
     assert not np.allclose(c, d, atol=1e-9)
+
+
+def test_with_the_rotation_known_the_world_outvotes_a_body_coming_towards_the_walker():
+    """translation_ransac (gyro_rotation_consensus): 35 % of the points are on a body walking
+    towards the camera at 1 m/s (3.3 cm per frame) and close, 65 % on the world. With the
+    rotation given, the largest consensus of the translation is the world's."""
+    intr = default_intrinsics(640, 480)
+    rng = np.random.default_rng(4)
+    world = np.column_stack([rng.uniform(-4, 4, 260), rng.uniform(-1.5, 1.6, 260), rng.uniform(3, 8, 260)])
+    body = np.column_stack([rng.uniform(-0.3, 0.3, 140), rng.uniform(-0.8, 0.6, 140), rng.uniform(1.4, 1.7, 140)])
+    P = np.vstack([world, body])
+    T = se3.make(se3.exp_so3(np.array([0.003, -0.004, 0.002])), np.array([0.004, -0.003, -0.037]))
+    X = P @ T[:3, :3].T + T[:3, 3]
+    X[260:, 2] -= 0.033  # the body's own step towards the camera
+    p = project(X, intr) + rng.normal(0, 0.3, (len(P), 2))
+    T_est, inl = translation_ransac(P, p, T[:3, :3], intr, 2.0)
+    assert inl[:260].mean() > 0.95, inl[:260].mean()
+    # the body's points that its own step moves more than the threshold are out (those near the
+    # centre of the view it hardly moves, and they stay in)
+    X_static = P[260:] @ T[:3, :3].T + T[:3, 3]
+    moved_px = np.linalg.norm(project(X, intr)[260:] - project(X_static, intr), axis=1)
+    assert not inl[260:][moved_px > 3.0].any()
+    # the world's step, not the body's (3.3 cm off it); the body's points still in pull it a few
+    # mm, which the refinement's depth terms and robust weights take on from here
+    assert np.linalg.norm(T_est[:3, 3] - T[:3, 3]) < 0.01, T_est[:3, 3]
+    assert np.allclose(T_est[:3, :3], T[:3, :3])

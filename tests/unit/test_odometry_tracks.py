@@ -194,3 +194,40 @@ def test_joint_keyframe_depth_walks_the_noisy_room_as_far_as_the_truth():
         ends[joint] = T
         assert abs(T[2, 3] - 0.02 * (len(frames) - 1)) < 0.01, T[:3, 3]
     assert not np.allclose(ends[False], ends[True], atol=1e-9)
+
+
+def test_gyro_rotation_consensus_takes_the_gyro_rotation_when_the_tracks_turn_off_it():
+    # the tracks' consensus turns 1 deg per frame and the gyro says "no turn": with the option the
+    # consensus is sought again with the gyro's rotation, but no step was solved before to tell the
+    # world's translation from a body's, so the step is refused as without it; with the gyro
+    # agreeing the steps pass as before
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=3), intr)
+    truth = [se3.make(se3.exp_so3([0.0, math.radians(1.0 * i), 0.0]), [0.0, 0.0, 0.01 * i]) for i in range(4)]
+    frames = [scene.render(T) for T in truth]
+    R_gyro = truth[0][:3, :3].T @ truth[1][:3, :3]
+    for gyro, should_pass in ((R_gyro, True), (np.eye(3), False)):
+        fo = FlowOdometry(intr, OdometryConfig(gyro_rotation_consensus=True))
+        for i, (c, d) in enumerate(frames):
+            r = fo.step(c, d, i * FRAME_NS, R_prev_cur_gyro=gyro)
+            if i == 0:
+                continue
+            if should_pass:
+                assert r.ok and not r.moving_body
+            else:
+                assert not r.ok and r.moving_body and "off the gyro" in r.reason
+
+
+def test_a_step_continues_the_last_one_within_a_walkers_change_of_velocity():
+    # the check gyro_rotation_consensus judges a consensus by: a person coming towards the walker
+    # at 1 m/s makes the step ~3 cm per frame longer; the head changes its velocity by ~0.1 m/s
+    intr = default_intrinsics(320, 240)
+    fo = FlowOdometry(intr, OdometryConfig(gyro_rotation_consensus=True))
+    dt_s = FRAME_NS * 1e-9
+    fo.prev_stamp_ns = 10 * FRAME_NS
+    fo.last_step_t, fo.last_step_dt_s, fo.last_step_ns = np.array([0.0, 0.0, 0.037]), dt_s, 10 * FRAME_NS
+    T_cur_kf = lambda tz: se3.inv(se3.make(np.eye(3), [0.0, 0.0, tz]))  # noqa: E731 (keyframe = previous frame)
+    assert fo._continues_last_step(T_cur_kf(0.040), dt_s) is True
+    assert fo._continues_last_step(T_cur_kf(0.070), dt_s) is False
+    fo.last_step_ns = 0  # a last step 0.33 s old says nothing of this one
+    assert fo._continues_last_step(T_cur_kf(0.040), dt_s) is None
