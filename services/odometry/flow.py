@@ -589,39 +589,17 @@ class FlowOdometry:
         T_cur_kf, inl = pnp_ransac(P, p, self.intr, cfg.ransac_reproj_px, T_guess)
         if T_cur_kf is None or inl.sum() < cfg.min_inliers:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "PnP found no consistent motion")
-        off_deg = self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T_cur_kf), R_gate)
+        off_deg = self._gyro_disagrees_deg(self._step_to(T_cur_kf), R_gate)
         gyro_rotated = False  # the consensus was sought again with the gyro's rotation
         if off_deg is not None:
             # the points that agree most turn off the gyro: they are on a body moving past (it
-            # fills the view when the walker is slow). The second consensus among the rest is
-            # the world if it turns as the gyro does
-            rest = np.flatnonzero(~inl)
-            T2, inl2 = pnp_ransac(P[rest], p[rest], self.intr, cfg.ransac_reproj_px)
-            second_ok = T2 is not None and inl2.sum() >= cfg.min_inliers and \
-                self._gyro_disagrees_deg(se3.inv(self.T_kf_prev) @ se3.inv(T2), R_gate) is None
-            if second_ok and cfg.gyro_rotation_consensus and self._continues_last_step(T2, dt_s) is False:
-                # people coming towards the walker turn with the gyro as the world does: a second
-                # consensus that does not continue the last step is theirs
-                second_ok = False
-            if second_ok:
-                T_cur_kf, inl = T2, np.zeros(len(P), bool)
-                inl[rest[inl2]] = True
-            elif cfg.gyro_rotation_consensus:
-                # ... or the first consensus was a mix of the world and such a body (its rotation
-                # slid along the yaw / sideways-step ambiguity of a short baseline): with the
-                # rotation taken from the gyro, the world and the body differ in translation, and
-                # the world is the consensus that continues the last step
-                R_cur_kf = (self.T_kf_prev[:3, :3] @ R_gate).T
-                T3, inl3 = translation_ransac(P, p, R_cur_kf, self.intr, cfg.ransac_reproj_px)
-                if T3 is None or inl3.sum() < cfg.min_inliers or self._continues_last_step(T3, dt_s) is not True:
-                    return FlowResult(False, None, 0.0, int(inl.sum()), n_good,
-                                      f"the tracked points turn {off_deg:.1f} deg off the gyro (a moving body)",
-                                      moving_body=True)
-                T_cur_kf, inl, gyro_rotated = T3, inl3, True
-            else:
+            # fills the view when the walker is slow), or the consensus mixes one with the world
+            world = self._world_consensus(P, p, inl, R_gate, dt_s)
+            if world is None:
                 return FlowResult(False, None, 0.0, int(inl.sum()), n_good,
                                   f"the tracked points turn {off_deg:.1f} deg off the gyro (a moving body)",
                                   moving_body=True)
+            T_cur_kf, inl, gyro_rotated = world
         z_now = sample_depth(depth_m, p, cfg.min_depth_m, cfg.max_depth_m)
         # speed gate: a point whose depth now disagrees with the motion by more than a walker could
         # move since the keyframe is on a dynamic body
@@ -670,6 +648,39 @@ class FlowOdometry:
         n_inl = int(inl.sum())
         return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers)
 
+    def _step_to(self, T_cur_kf: np.ndarray) -> np.ndarray:
+        """The step (T_prev_cur) that a keyframe pose T_cur_kf makes from the previous frame."""
+        return se3.inv(self.T_kf_prev) @ se3.inv(T_cur_kf)
+
+    def _world_consensus(self, P: np.ndarray, p: np.ndarray, inl: np.ndarray, R_gate: np.ndarray,
+                         dt_s: float) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """After the gyro gate refused RANSAC's consensus ``inl``: the world's (T_cur_kf, its
+        inliers, whether its rotation is the gyro's), or None.
+
+        The second consensus among the points left out is the world if it turns as the gyro
+        does. With gyro_rotation_consensus it must also continue the last step: people coming
+        towards the walker turn with the gyro as the world does. If it does not, the first
+        consensus may have been a mix of the world and such a body (its rotation slid along the
+        yaw / sideways-step ambiguity of a short baseline): with the rotation taken from the gyro
+        the world and the body differ in translation, and the world is the consensus that
+        continues the last step."""
+        cfg = self.cfg
+        rest = np.flatnonzero(~inl)
+        T2, inl2 = pnp_ransac(P[rest], p[rest], self.intr, cfg.ransac_reproj_px)
+        if T2 is not None and inl2.sum() >= cfg.min_inliers and \
+                self._gyro_disagrees_deg(self._step_to(T2), R_gate) is None and \
+                not (cfg.gyro_rotation_consensus and self._continues_last_step(T2, dt_s) is False):
+            mask = np.zeros(len(P), bool)
+            mask[rest[inl2]] = True
+            return T2, mask, False
+        if not cfg.gyro_rotation_consensus:
+            return None
+        R_cur_kf = (self.T_kf_prev[:3, :3] @ R_gate).T
+        T3, inl3 = translation_ransac(P, p, R_cur_kf, self.intr, cfg.ransac_reproj_px)
+        if T3 is None or inl3.sum() < cfg.min_inliers or self._continues_last_step(T3, dt_s) is not True:
+            return None
+        return T3, inl3, True
+
     def _continues_last_step(self, T_cur_kf: np.ndarray, dt_s: float) -> bool | None:
         """Whether the step to ``T_cur_kf`` is within STEP_CONTINUITY_MPS * dt of the last step
         solved (scaled to this frame's interval); None with none in the last LAST_STEP_MAX_S (no
@@ -678,7 +689,7 @@ class FlowOdometry:
         if self.last_step_t is None or now_ns - self.last_step_ns > LAST_STEP_MAX_S * 1e9:
             return None
         pred = self.last_step_t * (dt_s / max(self.last_step_dt_s, 1e-3))
-        t = (se3.inv(self.T_kf_prev) @ se3.inv(T_cur_kf))[:3, 3]
+        t = self._step_to(T_cur_kf)[:3, 3]
         return float(np.linalg.norm(t - pred)) <= STEP_CONTINUITY_MPS * dt_s
 
     def _fuse_depth(self, idx: np.ndarray, p: np.ndarray, z_now: np.ndarray, sig_now: np.ndarray,

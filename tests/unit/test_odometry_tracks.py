@@ -74,16 +74,21 @@ def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk)
 
 
 
+def _turning_room():
+    """4 frames of a room turning 1 deg and moving 1 cm per frame: (intrinsics, truth, frames,
+    the gyro's rotation of each step)."""
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=3), intr)
+    truth = [se3.make(se3.exp_so3([0.0, math.radians(1.0 * i), 0.0]), [0.0, 0.0, 0.01 * i]) for i in range(4)]
+    return intr, truth, [scene.render(T) for T in truth], truth[0][:3, :3].T @ truth[1][:3, :3]
+
+
 def test_gyro_gate_refuses_tracks_that_turn_off_the_gyro():
     # the view turns 1 deg per frame. With the gyro saying so the steps pass; with the gyro saying
     # "no turn", what the tracks see turning is not the world (a body moving past close by, which
     # the slow corridor walk showed: services/odometry/README.md) and no second consensus of them
     # turns with the gyro: refused, and said why
-    intr = default_intrinsics(320, 240)
-    scene = Scene(room(seed=3), intr)
-    truth = [se3.make(se3.exp_so3([0.0, math.radians(1.0 * i), 0.0]), [0.0, 0.0, 0.01 * i]) for i in range(4)]
-    frames = [scene.render(T) for T in truth]
-    R_gyro = truth[0][:3, :3].T @ truth[1][:3, :3]
+    intr, truth, frames, R_gyro = _turning_room()
     for gyro, should_pass in ((R_gyro, True), (np.eye(3), False)):
         for gate in (False, True):
             fo = FlowOdometry(intr, OdometryConfig(gyro_gate=gate))
@@ -201,11 +206,7 @@ def test_gyro_rotation_consensus_takes_the_gyro_rotation_when_the_tracks_turn_of
     # consensus is sought again with the gyro's rotation, but no step was solved before to tell the
     # world's translation from a body's, so the step is refused as without it; with the gyro
     # agreeing the steps pass as before
-    intr = default_intrinsics(320, 240)
-    scene = Scene(room(seed=3), intr)
-    truth = [se3.make(se3.exp_so3([0.0, math.radians(1.0 * i), 0.0]), [0.0, 0.0, 0.01 * i]) for i in range(4)]
-    frames = [scene.render(T) for T in truth]
-    R_gyro = truth[0][:3, :3].T @ truth[1][:3, :3]
+    intr, _, frames, R_gyro = _turning_room()
     for gyro, should_pass in ((R_gyro, True), (np.eye(3), False)):
         fo = FlowOdometry(intr, OdometryConfig(gyro_rotation_consensus=True))
         for i, (c, d) in enumerate(frames):
