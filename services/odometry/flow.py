@@ -383,6 +383,10 @@ class FlowOdometry:
             from services.odometry.selfcal import IntrinsicsCalibrator  # it builds on this module
 
             self.calib = IntrinsicsCalibrator(intr)
+        #: frames whose RANSAC consensus the gyro gate refused, and of them those a world
+        #: consensus was found for (kept over resets: they count the walk's, for the benchmark)
+        self.gate_refused = 0
+        self.gate_recovered = 0
         self.reset()
 
     def reset(self) -> None:
@@ -594,12 +598,14 @@ class FlowOdometry:
         if off_deg is not None:
             # the points that agree most turn off the gyro: they are on a body moving past (it
             # fills the view when the walker is slow), or the consensus mixes one with the world
+            self.gate_refused += 1
             world = self._world_consensus(P, p, inl, R_gate, dt_s)
             if world is None:
                 return FlowResult(False, None, 0.0, int(inl.sum()), n_good,
                                   f"the tracked points turn {off_deg:.1f} deg off the gyro (a moving body)",
                                   moving_body=True)
             T_cur_kf, inl, gyro_rotated = world
+            self.gate_recovered += 1
         z_now = sample_depth(depth_m, p, cfg.min_depth_m, cfg.max_depth_m)
         # speed gate: a point whose depth now disagrees with the motion by more than a walker could
         # move since the keyframe is on a dynamic body

@@ -102,6 +102,10 @@ def test_gyro_gate_refuses_tracks_that_turn_off_the_gyro():
                     assert t_err < 0.003 and r_err < 0.05
                 else:
                     assert not r.ok and r.moving_body and "off the gyro" in r.reason
+            # the walk's count of refused consensuses (what tells the benchmark whether an option
+            # of the gate's fallback could have changed a walk at all)
+            refused = gate and not should_pass
+            assert fo.gate_refused == (len(frames) - 1 if refused else 0) and fo.gate_recovered == 0
 
 
 def test_prefilter_takes_out_what_aliases_and_keeps_what_flow_tracks():
