@@ -76,16 +76,19 @@ class OdometryConfig:
     #: (median 0.52 against 0.55 %, mean difference -0.004 %: no change beyond the spread;
     #: services/odometry/README.md). Off takes the chain's own rotation whatever the gyro says.
     gyro_gate: bool = True
-    #: When the gyro gate refuses RANSAC's consensus, the tracks' consensus is sought again with
-    #: the rotation taken from the gyro (flow.translation_ransac: the world, the most points,
-    #: against a body's own motion) instead of among the points the first left out; the refined
-    #: step must then turn with the gyro too. People coming towards the walker turn with the gyro
-    #: as the world does, and in crowd 3 the second consensus was theirs: the keyframe locked on
-    #: them (services/odometry/README.md, "Keyframes locked on people"). Crowd 3 1.20 -> 0.59 %,
-    #: crowd 32 1.44 -> 0.52 %, slow corridor 101 0.27 -> 0.30 %; 20 fresh streets and crowds: only
-    #: the 4 where the gate fired changed, 17 under 1 % against 16. Off until the corridors, turns,
-    #: stops and slow walks have been run with it.
-    gyro_rotation_consensus: bool = False
+    #: When the gyro gate refuses RANSAC's consensus, a consensus of the points it left out is
+    #: the world only if its step also continues the last one (flow.STEP_CONTINUITY_MPS); else
+    #: the consensus is sought again with the rotation taken from the gyro (flow.translation_ransac:
+    #: the world, the consensus that continues the last step, against a body's own motion), and
+    #: the refined step must then turn with the gyro too. People coming towards the walker turn
+    #: with the gyro as the world does, and in crowd 3 the second consensus was theirs: the
+    #: keyframe locked on them (services/odometry/README.md, "Keyframes locked on people"). On
+    #: since 2026-12-15. It acts only where the gate refuses a consensus; on the 58 fresh walks
+    #: run with it (corridors and turns 10-19, streets and crowds 30-39, slow 10-14, stops 10-12)
+    #: 10 changed: 7 for the better (stops 10 2.90 -> 2.14 %, crowd 32 1.44 -> 0.52 %, slow crowd
+    #: 14's distance error 0.82 -> 0.05 %), 3 a little worse (at most +0.18 %); 48 were the same
+    #: bit for bit. Off: a second consensus that turns with the gyro is taken whatever its step.
+    gyro_rotation_consensus: bool = True
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
     #: 2026-12-14, with the 1500 corners: once their number averages the points' own noise, the
