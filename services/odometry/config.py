@@ -89,12 +89,6 @@ class OdometryConfig:
     #: 14's distance error 0.82 -> 0.05 %), 3 a little worse (at most +0.18 %); 48 were the same
     #: bit for bit. Off: a second consensus that turns with the gyro is taken whatever its step.
     gyro_rotation_consensus: bool = True
-    #: The gyro gate judges the flow's rotation summed over the last second too (flow.py,
-    #: GYRO_WINDOW_S): a body the walker follows (stops 10: a person 1.6 m ahead going the same way)
-    #: pulls each step by less than the per-step gate, 0.1-0.3 deg a frame, and the heading by 3 deg
-    #: in 40 frames. A step that takes the sum off the gyro's goes to the gate's fallback (above).
-    #: Off: being measured (services/odometry/README.md, "Keyframes locked on people").
-    gyro_window_gate: bool = False
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
     #: 2026-12-14, with the 1500 corners: once their number averages the points' own noise, the

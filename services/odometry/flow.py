@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
 from dataclasses import dataclass, field
 
 import cv2
@@ -77,13 +76,6 @@ FULL_CONFIDENCE_INLIERS = 80
 #: overtaking at 1 m/s 1.5 m away turns ~1.3 deg per frame against the walls).
 GYRO_GATE_DEG = 0.3
 GYRO_GATE_SHARE = 0.1
-#: gyro_window_gate: the flow steps' rotation summed over this long (s) may differ from the gyro's
-#: summed over the same frames by at most GYRO_WINDOW_DEG plus GYRO_GATE_SHARE of the gyro's net
-#: rotation over them. Over a second the gyro errs by its bias, ~0.3 deg uncorrected (the simulator's 0.005
-#: rad/s; a BMI055's is of that order) and the visual chain by its noise, ~0.1 deg (0.02 deg a
-#: step at random); a body the walker follows pulled it 1.9 deg in 7 frames (stops 10).
-GYRO_WINDOW_S = 1.0
-GYRO_WINDOW_DEG = 1.0
 #: keyframe_tracking: the chained flow is refined against the keyframe's image from the chained
 #: position, so few pyramid levels; a refinement farther than the gate from it found another corner.
 KEYFRAME_LK_LEVELS = 1
@@ -395,7 +387,6 @@ class FlowOdometry:
         #: consensus was found for (kept over resets: they count the walk's, for the benchmark)
         self.gate_refused = 0
         self.gate_recovered = 0
-        self.window_refused = 0  # steps (PnP's consensus or ORB's) refused by the sum over the window
         self.reset()
 
     def reset(self) -> None:
@@ -420,9 +411,6 @@ class FlowOdometry:
         self.last_step_dt_s = 0.0
         self.last_step_ns = 0
         self.keyframes = 0
-        #: gyro_window_gate: (stamp_ns, the step's rotation off the gyro's, the gyro's rotation;
-        #: both as rotation vectors) of each step solved in the last GYRO_WINDOW_S
-        self.gyro_window: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
 
     # -- features -------------------------------------------------------------------------
     def _detect(self, gray: np.ndarray, depth: np.ndarray, existing: np.ndarray) -> np.ndarray:
@@ -522,7 +510,7 @@ class FlowOdometry:
                 # weak or lost track (a wide baseline, a fast turn): try descriptors, keep the better
                 fallback = self._orb_step(gray, raw, depth_m, dt_s)
                 if fallback is not None:
-                    off_deg = self._gyro_refuses_deg(fallback.T_prev_cur, R_gate, stamp_ns)
+                    off_deg = self._gyro_disagrees_deg(fallback.T_prev_cur, R_gate)
                     if off_deg is not None:
                         fallback = None if res.ok else FlowResult(
                             False, None, 0.0, fallback.inliers, fallback.tracked,
@@ -541,9 +529,6 @@ class FlowOdometry:
         self._remember(gray, raw, depth_m, stamp_ns)
         if res.ok and res.T_prev_cur is not None:  # kept over refused steps (for LAST_STEP_MAX_S)
             self.last_step_t, self.last_step_dt_s, self.last_step_ns = res.T_prev_cur[:3, 3].copy(), dt_s, stamp_ns
-            if cfg.gyro_window_gate and R_gate is not None:
-                self.gyro_window.append((stamp_ns, se3.log_so3(res.T_prev_cur[:3, :3].T @ R_gate),
-                                         se3.log_so3(R_gate)))
         return res
 
     def _calibrate(self, depth_m: np.ndarray) -> None:
@@ -591,29 +576,6 @@ class FlowOdometry:
         gyro_deg = math.degrees(float(np.linalg.norm(se3.log_so3(R_prev_cur_gyro))))
         return off_deg if off_deg > GYRO_GATE_DEG + GYRO_GATE_SHARE * gyro_deg else None
 
-    def _gyro_refuses_deg(self, T_prev_cur: np.ndarray, R_prev_cur_gyro: np.ndarray | None,
-                          stamp_ns: int) -> float | None:
-        """The gyro gate's judgement of a step: how far (deg) it turns off the gyro, in the step
-        alone or (gyro_window_gate) with the steps of the last GYRO_WINDOW_S, where it is refused;
-        None where it passes."""
-        off_deg = self._gyro_disagrees_deg(T_prev_cur, R_prev_cur_gyro)
-        if off_deg is not None or not self.cfg.gyro_window_gate or R_prev_cur_gyro is None:
-            return off_deg
-        while self.gyro_window and stamp_ns - self.gyro_window[0][0] >= GYRO_WINDOW_S * 1e9:
-            self.gyro_window.popleft()
-        off = se3.log_so3(T_prev_cur[:3, :3].T @ R_prev_cur_gyro)
-        turned = se3.log_so3(R_prev_cur_gyro)
-        for _, o, g in self.gyro_window:
-            off, turned = off + o, turned + g
-        # the gyro's scale and mounting errors are in proportion to its rotation vector, so over
-        # the window to the net rotation (a head's sway back and forth cancels), not to the
-        # angles' sum (30 frames of sway sum to 15-30 deg: the gate would open to 2.5-4 deg)
-        off_deg = math.degrees(float(np.linalg.norm(off)))
-        if off_deg > GYRO_WINDOW_DEG + GYRO_GATE_SHARE * math.degrees(float(np.linalg.norm(turned))):
-            self.window_refused += 1
-            return off_deg
-        return None
-
     def _confidence(self, inliers: int, total: int) -> float:
         if total <= 0:
             return 0.0
@@ -631,7 +593,7 @@ class FlowOdometry:
         T_cur_kf, inl = pnp_ransac(P, p, self.intr, cfg.ransac_reproj_px, T_guess)
         if T_cur_kf is None or inl.sum() < cfg.min_inliers:
             return FlowResult(False, None, 0.0, int(inl.sum()), n_good, "PnP found no consistent motion")
-        off_deg = self._gyro_refuses_deg(self._step_to(T_cur_kf), R_gate, self.prev_stamp_ns + int(round(dt_s * 1e9)))
+        off_deg = self._gyro_disagrees_deg(self._step_to(T_cur_kf), R_gate)
         gyro_rotated = False  # the consensus was sought again with the gyro's rotation
         if off_deg is not None:
             # the points that agree most turn off the gyro: they are on a body moving past (it

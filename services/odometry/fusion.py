@@ -363,8 +363,7 @@ class Odometer:
         return {"frames": self.frames, "invalid": self.invalid, "methods_chosen": dict(self.chosen),
                 "dead_reckoned": self.dead_reckoned, "gyro_gaps": self.gyro_gaps,
                 "wall_heading": {"frames_held": self.walls.corrected_frames, "landmarks": len(self.walls.landmarks)},
-                "gyro_gate": {"refused": self.flow.gate_refused, "recovered": self.flow.gate_recovered,
-                              "by_window": self.flow.window_refused},
+                "gyro_gate": {"refused": self.flow.gate_refused, "recovered": self.flow.gate_recovered},
                 "self_calibration": self.flow.calib.summary() if self.flow.calib is not None else None}
 
 

@@ -74,12 +74,12 @@ def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk)
 
 
 
-def _turning_room(n_frames: int = 4):
-    """``n_frames`` frames of a room turning 1 deg and moving 1 cm per frame: (intrinsics, truth,
-    frames, the gyro's rotation of each step)."""
+def _turning_room():
+    """4 frames of a room turning 1 deg and moving 1 cm per frame: (intrinsics, truth, frames,
+    the gyro's rotation of each step)."""
     intr = default_intrinsics(320, 240)
     scene = Scene(room(seed=3), intr)
-    truth = [se3.make(se3.exp_so3([0.0, math.radians(1.0 * i), 0.0]), [0.0, 0.0, 0.01 * i]) for i in range(n_frames)]
+    truth = [se3.make(se3.exp_so3([0.0, math.radians(1.0 * i), 0.0]), [0.0, 0.0, 0.01 * i]) for i in range(4)]
     return intr, truth, [scene.render(T) for T in truth], truth[0][:3, :3].T @ truth[1][:3, :3]
 
 
@@ -203,31 +203,6 @@ def test_joint_keyframe_depth_walks_the_noisy_room_as_far_as_the_truth():
         ends[joint] = T
         assert abs(T[2, 3] - 0.02 * (len(frames) - 1)) < 0.01, T[:3, 3]
     assert not np.allclose(ends[False], ends[True], atol=1e-9)
-
-
-def test_gyro_window_gate_refuses_a_rotation_that_drifts_off_the_gyro_under_the_step_gate():
-    # the tracks turn 1 deg per frame and the gyro says 0.8: 0.2 deg per step, under the per-step
-    # gate (0.3 deg + 10 % of the gyro's), which passes every step. Over a second the sum is
-    # judged too: once it is more than GYRO_WINDOW_DEG + 10 % of the gyro's summed turn off
-    # (1 + 0.08 n against 0.2 n: the 9th step), the step is refused as a body's
-    from services.odometry.flow import GYRO_GATE_SHARE, GYRO_WINDOW_DEG
-
-    intr, _, frames, _ = _turning_room(14)
-    R_gyro = se3.exp_so3([0.0, math.radians(0.8), 0.0])
-    first_refused = next(n for n in range(1, 30) if 0.2 * n > GYRO_WINDOW_DEG + GYRO_GATE_SHARE * 0.8 * n)
-    for window in (False, True):
-        cfg = OdometryConfig(gyro_window_gate=window, gyro_rotation_consensus=False)
-        fo = FlowOdometry(intr, cfg)
-        refused = []
-        for i, (c, d) in enumerate(frames):
-            r = fo.step(c, d, i * FRAME_NS, R_prev_cur_gyro=R_gyro)
-            if i and not r.ok:
-                assert r.moving_body and "off the gyro" in r.reason
-                refused.append(i)
-        if window:
-            assert refused and refused[0] == first_refused and fo.window_refused >= 1, refused
-        else:
-            assert refused == [] and fo.window_refused == 0
 
 
 def test_gyro_rotation_consensus_takes_the_gyro_rotation_when_the_tracks_turn_off_it():
