@@ -1,5 +1,6 @@
 """Method 2's tracks over many frames: flow refined against the keyframe, points carried across keyframes."""
 
+import itertools
 import math
 
 import numpy as np
@@ -206,13 +207,13 @@ def test_joint_keyframe_depth_walks_the_noisy_room_as_far_as_the_truth():
 
 
 def test_gyro_rotation_consensus_takes_the_gyro_rotation_when_the_tracks_turn_off_it():
-    # the tracks' consensus turns 1 deg per frame and the gyro says "no turn": with the option the
-    # consensus is sought again with the gyro's rotation, but no step was solved before to tell the
-    # world's translation from a body's, so the step is refused as without it; with the gyro
-    # agreeing the steps pass as before
+    # the tracks' consensus turns 1 deg per frame and the gyro says "no turn": with the option (on
+    # by default) the consensus is sought again with the gyro's rotation, but no step was solved
+    # before to tell the world's translation from a body's, so the step is refused as without it;
+    # with the gyro agreeing the steps pass either way
     intr, _, frames, R_gyro = _turning_room()
-    for gyro, should_pass in ((R_gyro, True), (np.eye(3), False)):
-        fo = FlowOdometry(intr, OdometryConfig(gyro_rotation_consensus=True))
+    for (gyro, should_pass), consensus in itertools.product(((R_gyro, True), (np.eye(3), False)), (False, True)):
+        fo = FlowOdometry(intr, OdometryConfig(gyro_rotation_consensus=consensus))
         for i, (c, d) in enumerate(frames):
             r = fo.step(c, d, i * FRAME_NS, R_prev_cur_gyro=gyro)
             if i == 0:
