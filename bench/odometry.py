@@ -109,6 +109,8 @@ def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
         # until the gate first refuses a consensus, gyro_rotation_consensus changes nothing: a
         # walk with none refused is the same walk with the option on or off
         r["gyro_gate"] = summary["gyro_gate"]
+        # likewise skip_refused_cells: a walk with no keyframe skipping is the same either way
+        r["refused_cells"] = summary["refused_cells"]
         r["self_calibration"] = summary["self_calibration"]
         if r["self_calibration"] is not None:  # what the estimate should have found
             true_k, told_k = src.sim.true_intrinsics["front"], src.intrinsics

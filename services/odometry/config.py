@@ -89,6 +89,11 @@ class OdometryConfig:
     #: 14's distance error 0.82 -> 0.05 %), 3 a little worse (at most +0.18 %); 48 were the same
     #: bit for bit. Off: a second consensus that turns with the gyro is taken whatever its step.
     gyro_rotation_consensus: bool = True
+    #: A new keyframe takes no corners in the image cells where the flow's last steps refused
+    #: most of their tracks (flow.REFUSED_CELL_*): a person the walker follows is refused as soon
+    #: as their points break off the world's motion, but each new keyframe took their corners
+    #: again and its first steps were pulled by them (stops 10, services/odometry/README.md).
+    skip_refused_cells: bool = False
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
     #: 2026-12-14, with the 1500 corners: once their number averages the points' own noise, the

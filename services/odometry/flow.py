@@ -100,6 +100,28 @@ CARRIED_MAX_OFF_PX = 1.0
 #: The tracked image is smoothed by a Gaussian of ``track_prefilter_sigma_px`` before corners are
 #: found and flowed (0 = off). The Gaussian's kernel is cut at this many sigmas.
 PREFILTER_TRUNCATE_SIGMAS = 3.0
+#: skip_refused_cells: the image is cut into square cells this wide (px) to find where a flow
+#: step refused its tracks: a person 2-3 m away is ~100-200 px wide at 640x480, so a few cells,
+#: and a cell holds ~20 corners at the 6 px spacing, enough to tell a body from a stray outlier.
+REFUSED_CELL_PX = 40
+#: ... a cell is a body's where at least this many tracks were refused in it since the keyframe
+#: (RANSAC's outliers, the speed gate) and they are at least this share of those refused and those
+#: still held there: a stray outlier (a track that slid, a depth edge) is alone among inliers.
+REFUSED_CELL_MIN_POINTS = 3
+REFUSED_CELL_SHARE = 0.5
+#: ... and their offsets from where the pose puts them go one way: the length of their sum is at
+#: least this share of the sum of their lengths (a body's own motion moves all its points alike;
+#: n offsets in random directions give ~1/sqrt(n): 0.41 for 6, 0.33 for 9).
+REFUSED_CELL_COHERENCE = 0.7
+#: ... and new keyframes take no corners there for this long (s): a person walked behind stays
+#: where they are in the image for seconds; a body that left frees the cells after this.
+REFUSED_CELL_HOLD_S = 1.0
+#: ... except the outermost ring of cells: there flow's window at the coarsest pyramid level
+#: (lk_window_px 15 at 1/4 scale: 30 px each side) is cut by the image edge, and tracks are
+#: refused for their tracking error, a few in every keyframe, more than are kept where the view
+#: leaves the image (corridor 40, its first 15 s: the side columns were marked in 31 of its 32
+#: keyframes; the offsets there go one way too, so coherence does not tell them from a body).
+REFUSED_CELL_BORDER = 1
 
 
 def prefilter(gray: np.ndarray, sigma_px: float) -> np.ndarray:
@@ -363,6 +385,8 @@ class FlowResult:
     reason: str
     source: str = "flow"  # "flow" or "orb" (descriptor fallback) or "paper"
     outlier_pts: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
+    #: ... each one's offset (px) from where the step's pose puts its keyframe point
+    outlier_residual_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     #: The tracks that agreed turned off the gyro: a body moving past holds the view
     moving_body: bool = False
 
@@ -387,6 +411,9 @@ class FlowOdometry:
         #: consensus was found for (kept over resets: they count the walk's, for the benchmark)
         self.gate_refused = 0
         self.gate_recovered = 0
+        #: keyframes whose corners skipped cells of refused tracks (skip_refused_cells; kept over
+        #: resets, for the benchmark: a walk with none is the same walk with the option on or off)
+        self.cells_skipped_keyframes = 0
         self.reset()
 
     def reset(self) -> None:
@@ -411,11 +438,23 @@ class FlowOdometry:
         self.last_step_dt_s = 0.0
         self.last_step_ns = 0
         self.keyframes = 0
+        #: skip_refused_cells: until when (stamp, ns) each image cell is a body's (0: never), and
+        #: how many tracks were refused in each since the keyframe
+        self.refused_until_ns: np.ndarray | None = None
+        self.refused_since_kf: np.ndarray | None = None
+        self.refused_offset_px: np.ndarray | None = None
 
     # -- features -------------------------------------------------------------------------
-    def _detect(self, gray: np.ndarray, depth: np.ndarray, existing: np.ndarray) -> np.ndarray:
+    def _detect(self, gray: np.ndarray, depth: np.ndarray, existing: np.ndarray, stamp_ns: int = 0) -> np.ndarray:
         cfg = self.cfg
         mask = ((depth >= cfg.min_depth_m) & (depth <= cfg.max_depth_m)).astype(np.uint8) * 255
+        if self.refused_until_ns is not None:
+            body = self.refused_until_ns > stamp_ns
+            if body.any():
+                self.cells_skipped_keyframes += 1
+                cells = np.kron(body, np.ones((REFUSED_CELL_PX, REFUSED_CELL_PX), bool))
+                h, w = mask.shape
+                mask[cells[:h, :w]] = 0
         for x, y in existing:
             cv2.circle(mask, (int(x), int(y)), cfg.min_feature_distance_px, 0, -1)
         want = cfg.max_features - len(existing)
@@ -458,7 +497,7 @@ class FlowOdometry:
             c_uv, P_c, sig_f = c_uv[keep_c], P_c[keep_c], sig_f[keep_c]
         else:
             c_uv, P_c, sig_f = keep.reshape(-1, 2).astype(np.float32), np.zeros((0, 3)), np.zeros(0)
-        fresh = self._detect(gray, depth, c_uv)
+        fresh = self._detect(gray, depth, c_uv, stamp_ns)
         if carry:
             pts = fresh
         else:
@@ -477,6 +516,9 @@ class FlowOdometry:
         self.T_kf_prev = np.eye(4)
         self.R_kf_prev_gyro = np.eye(3)
         self.keyframes += 1
+        if self.refused_since_kf is not None:
+            self.refused_since_kf[:] = 0
+            self.refused_offset_px[:] = 0
 
     # -- the step -------------------------------------------------------------------------
     def step(self, color_or_gray: np.ndarray, depth_m: np.ndarray, stamp_ns: int,
@@ -518,6 +560,8 @@ class FlowOdometry:
                             moving_body=True)
                 if fallback is not None and (not res.ok or fallback.inliers > res.inliers):
                     res = fallback
+        if cfg.skip_refused_cells and res.ok and res.source == "flow":
+            self._mark_refused_cells(res.outlier_pts, res.outlier_residual_px, self.tracks, gray.shape, stamp_ns)
         # rescan / new keyframe when too few points remain or after a fallback
         alive = int(good.sum())
         if res.source == "orb" or not res.ok or alive < max(cfg.min_points, cfg.keyframe_min_ratio * self.kf_count):
@@ -530,6 +574,42 @@ class FlowOdometry:
         if res.ok and res.T_prev_cur is not None:  # kept over refused steps (for LAST_STEP_MAX_S)
             self.last_step_t, self.last_step_dt_s, self.last_step_ns = res.T_prev_cur[:3, 3].copy(), dt_s, stamp_ns
         return res
+
+    def _mark_refused_cells(self, refused: np.ndarray, residual_px: np.ndarray, kept: np.ndarray,
+                            shape: tuple[int, int], stamp_ns: int) -> None:
+        """Mark the cells where most of the keyframe's tracks were refused (a body moving with or
+        past the walker): the next keyframes take no corners there for REFUSED_CELL_HOLD_S. Else a
+        person walked behind, refused once their points break off the world's motion, is re-taken
+        by each new keyframe, and every first step after one is pulled by them (stops 10).
+
+        ``refused``: this step's refused tracks, counted where they were refused, added to those
+        refused since the keyframe (a body's points break off over a few frames, a few at a time);
+        ``residual_px``: their offsets from where the pose puts them (a body's go one way
+        together, tracking errors every way); ``kept``: the tracks still held now."""
+        gh, gw = -(-shape[0] // REFUSED_CELL_PX), -(-shape[1] // REFUSED_CELL_PX)
+        if self.refused_until_ns is None or self.refused_until_ns.shape != (gh, gw):
+            self.refused_until_ns = np.zeros((gh, gw), np.int64)
+            self.refused_since_kf = np.zeros((gh, gw), np.int64)
+            self.refused_offset_px = np.zeros((3, gh, gw))  # the sums of the offsets and of their lengths
+
+        def counts(pts: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+            if len(pts) == 0:
+                return np.zeros((gh, gw))
+            c = np.clip((np.asarray(pts, np.float64) // REFUSED_CELL_PX).astype(int), 0, [gw - 1, gh - 1])
+            return np.bincount(c[:, 1] * gw + c[:, 0], weights, minlength=gh * gw).reshape(gh, gw)
+
+        self.refused_since_kf += counts(refused).astype(np.int64)
+        r = np.asarray(residual_px, np.float64).reshape(-1, 2)
+        for k, wts in enumerate((r[:, 0], r[:, 1], np.hypot(r[:, 0], r[:, 1]))):
+            self.refused_offset_px[k] += counts(refused, wts)
+        n_ref = self.refused_since_kf
+        sx, sy, s_len = self.refused_offset_px
+        coherent = np.hypot(sx, sy) >= REFUSED_CELL_COHERENCE * np.maximum(s_len, 1e-9)
+        body = (n_ref >= REFUSED_CELL_MIN_POINTS) & (n_ref >= REFUSED_CELL_SHARE * (n_ref + counts(kept))) & coherent
+        b = REFUSED_CELL_BORDER
+        if b > 0:
+            body[:b, :] = body[-b:, :] = body[:, :b] = body[:, -b:] = False
+        self.refused_until_ns[body] = stamp_ns + int(REFUSED_CELL_HOLD_S * 1e9)
 
     def _calibrate(self, depth_m: np.ndarray) -> None:
         """Give the keyframe pair that ends here (the inliers just solved) to the self-calibration;
@@ -650,9 +730,14 @@ class FlowOdometry:
         keep = np.zeros(len(tracked), bool)
         keep[idx[inl]] = True
         outliers = tracked[good][~inl]
+        X_out = P[~inl] @ T_cur_kf[:3, :3].T + T_cur_kf[:3, 3]
+        front = X_out[:, 2] > cfg.min_depth_m  # a point the pose puts behind the camera has no offset
+        residual = np.zeros((len(outliers), 2))
+        residual[front] = outliers[front] - project(X_out[front], self.intr)
         self._keep(tracked, keep)
         n_inl = int(inl.sum())
-        return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers)
+        return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers,
+                          residual)
 
     def _step_to(self, T_cur_kf: np.ndarray) -> np.ndarray:
         """The step (T_prev_cur) that a keyframe pose T_cur_kf makes from the previous frame."""

@@ -364,6 +364,7 @@ class Odometer:
                 "dead_reckoned": self.dead_reckoned, "gyro_gaps": self.gyro_gaps,
                 "wall_heading": {"frames_held": self.walls.corrected_frames, "landmarks": len(self.walls.landmarks)},
                 "gyro_gate": {"refused": self.flow.gate_refused, "recovered": self.flow.gate_recovered},
+                "refused_cells": {"keyframes_skipping": self.flow.cells_skipped_keyframes},
                 "self_calibration": self.flow.calib.summary() if self.flow.calib is not None else None}
 
 

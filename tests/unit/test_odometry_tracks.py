@@ -237,3 +237,69 @@ def test_a_step_continues_the_last_one_within_a_walkers_change_of_velocity():
     assert fo._continues_last_step(T_cur_kf(0.070), dt_s) is False
     fo.last_step_ns = 0  # a last step 0.33 s old says nothing of this one
     assert fo._continues_last_step(T_cur_kf(0.040), dt_s) is None
+
+
+def _followed_person_walk(n_frames: int):
+    """The walker 1.6 m behind a person going the same way at the same speed (stops 10's case):
+    a textured board, 0.6 x 1.2 m (~13 % of the image), that moves with the camera."""
+    intr = default_intrinsics(320, 240)
+    step_m = 0.02
+    person = Plane((0.0, 0.0, -1.0), -1.6, 77, speed_mps=(0.0, 0.0, step_m * 1e9 / FRAME_NS),
+                   extent=(-1.0, 0.2, -0.3, 0.3))
+    scene = Scene(room(seed=3, front_m=30.0) + [person], intr)
+    truth = [se3.make(se3.exp_so3([0.0, math.radians(0.1 * math.sin(i / 5)), 0.0]), [0.0, 0.0, step_m * i])
+             for i in range(n_frames)]
+    return intr, truth, [scene.render(T, t_s=i * FRAME_NS * 1e-9) for i, T in enumerate(truth)]
+
+
+def test_new_keyframes_take_fewer_corners_on_a_followed_person_once_refused():
+    # the person's points agree with the world's motion for a frame or two, then are refused as
+    # they break off it; with skip_refused_cells the next keyframes take no corners where they
+    # were refused, so fewer on the person; without it, each keyframe takes as many as the first
+    intr, truth, frames = _followed_person_walk(60)
+    share = {}
+    for skip in (False, True):
+        fo = FlowOdometry(intr, OdometryConfig(skip_refused_cells=skip))
+        share[skip] = []
+        for i, (c, d) in enumerate(frames):
+            kf = fo.keyframes
+            R = truth[i - 1][:3, :3].T @ truth[i][:3, :3] if i else None
+            assert fo.step(c, d, i * FRAME_NS, R_prev_cur_gyro=R).ok
+            if fo.keyframes > kf:  # the person is the only surface 1.6 m ahead
+                share[skip].append(float(np.mean(np.abs(fo.kf_P[:, 2] - 1.6) < 0.05)))
+        assert (fo.cells_skipped_keyframes > 0) == skip
+    assert len(share[True]) >= 2 and len(share[False]) >= 2
+    assert min(share[False]) > 0.08 and share[True][0] > 0.08  # the first keyframe cannot know
+    assert max(share[True][1:]) < 0.7 * min(share[False][1:]), share
+
+
+def test_a_cell_is_a_bodys_only_where_most_of_its_tracks_were_refused_and_went_one_way():
+    intr = default_intrinsics(320, 240)  # 8 x 6 cells of 40 px
+    fo = FlowOdometry(intr, OdometryConfig(skip_refused_cells=True))
+    rng = np.random.default_rng(0)
+    kept = rng.uniform([0, 0], [320, 240], (600, 2))  # ~12 per cell
+    cell = lambda row, col: np.all((kept >= [40 * col, 40 * row]) & (kept < [40 * col + 40, 40 * row + 40]), axis=1)  # noqa: E731
+    kept = kept[~(cell(2, 4) | cell(3, 2) | cell(0, 3))]
+    pts_in = lambda row, col, n: rng.uniform([40 * col, 40 * row], [40 * col + 40, 40 * row + 40], (n, 2))  # noqa: E731
+    one_way = lambda n: np.array([3.0, 1.0]) + 0.3 * rng.standard_normal((n, 2))  # noqa: E731
+    every_way = lambda n: 3.0 * rng.standard_normal((n, 2))  # noqa: E731
+    # stray outliers among inliers: one here, two there
+    fo._mark_refused_cells(np.array([[100.0, 100.0], [210.0, 50.0], [215.0, 55.0]]), one_way(3), kept, (240, 320), 0)
+    assert not fo.refused_until_ns.any()
+    # a body's points break off a few at a time, counted since the keyframe: in cell (2, 4) they
+    # go one way, in (3, 2) every way (tracking errors), in (0, 3) one way but at the image's
+    # edge, where flow's window is cut
+    for _ in range(3):
+        for (row, col), offsets in (((2, 4), one_way), ((3, 2), every_way), ((0, 3), one_way)):
+            fo._mark_refused_cells(pts_in(row, col, 3), offsets(3), kept, (240, 320), 0)
+    assert np.argwhere(fo.refused_until_ns > 0).tolist() == [[2, 4]]
+    gray = to_gray(_followed_person_walk(1)[2][0][0])
+    depth = np.full((240, 320), 3.0, np.float32)
+    inside = lambda pts: np.all((pts >= [160, 80]) & (pts < [200, 120]), axis=1)  # noqa: E731
+    assert not inside(fo._detect(gray, depth, np.zeros((0, 2)), stamp_ns=1)).any()
+    # the hold is over: corners are taken there again
+    after_ns = int(1.01e9)
+    assert inside(fo._detect(gray, depth, np.zeros((0, 2)), stamp_ns=after_ns)).any()
+    # a new keyframe starts the count again
+    fo._new_keyframe(gray, depth, after_ns, np.zeros((0, 2), np.float32))
+    assert not fo.refused_since_kf.any() and not fo.refused_offset_px.any()
