@@ -113,6 +113,12 @@ REFUSED_CELL_SHARE = 0.5
 #: least this share of the sum of their lengths (a body's own motion moves all its points alike;
 #: n offsets in random directions give ~1/sqrt(n): 0.41 for 6, 0.33 for 9).
 REFUSED_CELL_COHERENCE = 0.7
+#: ... and the depth measured at them is off the pose's, one way (the same coherence), by this
+#: many sigmas of the depth's noise on average: a body's own motion (a person followed at 1 m/s,
+#: 1.6 m ahead, is 3.3 cm per frame off the world's, 4 sigmas); static tracks refused for a
+#: tracking error have the pose's depth to within the noise (street 41: the cells the two tests
+#: above marked were the floor, walls and parked cars, none a person).
+REFUSED_CELL_DEPTH_SIGMAS = 3.0
 #: ... and new keyframes take no corners there for this long (s): a person walked behind stays
 #: where they are in the image for seconds; a body that left frees the cells after this.
 REFUSED_CELL_HOLD_S = 1.0
@@ -387,6 +393,9 @@ class FlowResult:
     outlier_pts: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
     #: ... each one's offset (px) from where the step's pose puts its keyframe point
     outlier_residual_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    #: ... and the depth measured at each less the depth the pose puts it at, in sigmas of the
+    #: depth's noise (NaN: no depth)
+    outlier_depth_offset_sigmas: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: The tracks that agreed turned off the gyro: a body moving past holds the view
     moving_body: bool = False
 
@@ -443,6 +452,7 @@ class FlowOdometry:
         self.refused_until_ns: np.ndarray | None = None
         self.refused_since_kf: np.ndarray | None = None
         self.refused_offset_px: np.ndarray | None = None
+        self.refused_depth_sigmas: np.ndarray | None = None
 
     # -- features -------------------------------------------------------------------------
     def _detect(self, gray: np.ndarray, depth: np.ndarray, existing: np.ndarray, stamp_ns: int = 0) -> np.ndarray:
@@ -519,6 +529,7 @@ class FlowOdometry:
         if self.refused_since_kf is not None:
             self.refused_since_kf[:] = 0
             self.refused_offset_px[:] = 0
+            self.refused_depth_sigmas[:] = 0
 
     # -- the step -------------------------------------------------------------------------
     def step(self, color_or_gray: np.ndarray, depth_m: np.ndarray, stamp_ns: int,
@@ -561,7 +572,8 @@ class FlowOdometry:
                 if fallback is not None and (not res.ok or fallback.inliers > res.inliers):
                     res = fallback
         if cfg.skip_refused_cells and res.ok and res.source == "flow":
-            self._mark_refused_cells(res.outlier_pts, res.outlier_residual_px, self.tracks, gray.shape, stamp_ns)
+            self._mark_refused_cells(res.outlier_pts, res.outlier_residual_px, res.outlier_depth_offset_sigmas, self.tracks,
+                                     gray.shape, stamp_ns)
         # rescan / new keyframe when too few points remain or after a fallback
         alive = int(good.sum())
         if res.source == "orb" or not res.ok or alive < max(cfg.min_points, cfg.keyframe_min_ratio * self.kf_count):
@@ -575,8 +587,8 @@ class FlowOdometry:
             self.last_step_t, self.last_step_dt_s, self.last_step_ns = res.T_prev_cur[:3, 3].copy(), dt_s, stamp_ns
         return res
 
-    def _mark_refused_cells(self, refused: np.ndarray, residual_px: np.ndarray, kept: np.ndarray,
-                            shape: tuple[int, int], stamp_ns: int) -> None:
+    def _mark_refused_cells(self, refused: np.ndarray, residual_px: np.ndarray, depth_offset_sigmas: np.ndarray,
+                            kept: np.ndarray, shape: tuple[int, int], stamp_ns: int) -> None:
         """Mark the cells where most of the keyframe's tracks were refused (a body moving with or
         past the walker): the next keyframes take no corners there for REFUSED_CELL_HOLD_S. Else a
         person walked behind, refused once their points break off the world's motion, is re-taken
@@ -585,12 +597,18 @@ class FlowOdometry:
         ``refused``: this step's refused tracks, counted where they were refused, added to those
         refused since the keyframe (a body's points break off over a few frames, a few at a time);
         ``residual_px``: their offsets from where the pose puts them (a body's go one way
-        together, tracking errors every way); ``kept``: the tracks still held now."""
+        together, tracking errors every way); ``depth_offset_sigmas``: the depth measured at them
+        less the pose's, in sigmas of the depth's noise (a body's grow with its own motion, one way,
+        far beyond the noise; a static surface's tracks refused for their tracking error have the
+        depth the pose gives them, to within the noise);
+        ``kept``: the tracks still held now."""
         gh, gw = -(-shape[0] // REFUSED_CELL_PX), -(-shape[1] // REFUSED_CELL_PX)
         if self.refused_until_ns is None or self.refused_until_ns.shape != (gh, gw):
             self.refused_until_ns = np.zeros((gh, gw), np.int64)
             self.refused_since_kf = np.zeros((gh, gw), np.int64)
             self.refused_offset_px = np.zeros((3, gh, gw))  # the sums of the offsets and of their lengths
+            # the number with depth, the sums of their depth offsets (sigmas) and of their sizes
+            self.refused_depth_sigmas = np.zeros((3, gh, gw))
 
         def counts(pts: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
             if len(pts) == 0:
@@ -602,10 +620,18 @@ class FlowOdometry:
         r = np.asarray(residual_px, np.float64).reshape(-1, 2)
         for k, wts in enumerate((r[:, 0], r[:, 1], np.hypot(r[:, 0], r[:, 1]))):
             self.refused_offset_px[k] += counts(refused, wts)
+        dz = np.asarray(depth_offset_sigmas, np.float64).reshape(-1)
+        has = np.isfinite(dz)
+        for k, wts in enumerate((np.ones(int(has.sum())), dz[has], np.abs(dz[has]))):
+            self.refused_depth_sigmas[k] += counts(refused[has], wts)
         n_ref = self.refused_since_kf
         sx, sy, s_len = self.refused_offset_px
         coherent = np.hypot(sx, sy) >= REFUSED_CELL_COHERENCE * np.maximum(s_len, 1e-9)
-        body = (n_ref >= REFUSED_CELL_MIN_POINTS) & (n_ref >= REFUSED_CELL_SHARE * (n_ref + counts(kept))) & coherent
+        n_z, s_dz, s_adz = self.refused_depth_sigmas
+        moved = (n_z >= REFUSED_CELL_MIN_POINTS) & (np.abs(s_dz) >= REFUSED_CELL_COHERENCE * np.maximum(s_adz, 1e-9)) \
+            & (np.abs(s_dz) >= REFUSED_CELL_DEPTH_SIGMAS * n_z)
+        body = (n_ref >= REFUSED_CELL_MIN_POINTS) & (n_ref >= REFUSED_CELL_SHARE * (n_ref + counts(kept))) & coherent \
+            & moved
         b = REFUSED_CELL_BORDER
         if b > 0:
             body[:b, :] = body[-b:, :] = body[:, :b] = body[:, -b:] = False
@@ -734,10 +760,14 @@ class FlowOdometry:
         front = X_out[:, 2] > cfg.min_depth_m  # a point the pose puts behind the camera has no offset
         residual = np.zeros((len(outliers), 2))
         residual[front] = outliers[front] - project(X_out[front], self.intr)
+        z_out = z_now[~inl]
+        with np.errstate(invalid="ignore"):
+            depth_off = np.where(front & (z_out > 0), (z_out - X_out[:, 2]) / depth_sigma_m(np.maximum(z_out, 0.0)),
+                                 np.nan)
         self._keep(tracked, keep)
         n_inl = int(inl.sum())
         return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers,
-                          residual)
+                          residual, depth_off)
 
     def _step_to(self, T_cur_kf: np.ndarray) -> np.ndarray:
         """The step (T_prev_cur) that a keyframe pose T_cur_kf makes from the previous frame."""

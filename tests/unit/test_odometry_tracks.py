@@ -273,25 +273,30 @@ def test_new_keyframes_take_fewer_corners_on_a_followed_person_once_refused():
     assert max(share[True][1:]) < 0.7 * min(share[False][1:]), share
 
 
-def test_a_cell_is_a_bodys_only_where_most_of_its_tracks_were_refused_and_went_one_way():
+def test_a_cell_is_a_bodys_only_where_most_of_its_tracks_were_refused_and_moved_one_way():
     intr = default_intrinsics(320, 240)  # 8 x 6 cells of 40 px
     fo = FlowOdometry(intr, OdometryConfig(skip_refused_cells=True))
     rng = np.random.default_rng(0)
     kept = rng.uniform([0, 0], [320, 240], (600, 2))  # ~12 per cell
     cell = lambda row, col: np.all((kept >= [40 * col, 40 * row]) & (kept < [40 * col + 40, 40 * row + 40]), axis=1)  # noqa: E731
-    kept = kept[~(cell(2, 4) | cell(3, 2) | cell(0, 3))]
+    kept = kept[~(cell(2, 4) | cell(3, 2) | cell(0, 3) | cell(3, 5))]
     pts_in = lambda row, col, n: rng.uniform([40 * col, 40 * row], [40 * col + 40, 40 * row + 40], (n, 2))  # noqa: E731
     one_way = lambda n: np.array([3.0, 1.0]) + 0.3 * rng.standard_normal((n, 2))  # noqa: E731
     every_way = lambda n: 3.0 * rng.standard_normal((n, 2))  # noqa: E731
+    deeper = lambda n: 5.0 + rng.standard_normal(n)  # noqa: E731  (sigmas: a body walking away)
+    as_posed = lambda n: rng.standard_normal(n)  # noqa: E731  (the pose's depth, within the noise)
     # stray outliers among inliers: one here, two there
-    fo._mark_refused_cells(np.array([[100.0, 100.0], [210.0, 50.0], [215.0, 55.0]]), one_way(3), kept, (240, 320), 0)
+    fo._mark_refused_cells(np.array([[100.0, 100.0], [210.0, 50.0], [215.0, 55.0]]), one_way(3), deeper(3), kept,
+                           (240, 320), 0)
     assert not fo.refused_until_ns.any()
     # a body's points break off a few at a time, counted since the keyframe: in cell (2, 4) they
-    # go one way, in (3, 2) every way (tracking errors), in (0, 3) one way but at the image's
-    # edge, where flow's window is cut
+    # go one way and their depth is off the pose's; in (3, 2) they go every way (tracking
+    # errors); in (3, 5) one way but with the pose's depth (a static surface's tracks that slid);
+    # in (0, 3) like the body, but at the image's edge, where flow's window is cut
     for _ in range(3):
-        for (row, col), offsets in (((2, 4), one_way), ((3, 2), every_way), ((0, 3), one_way)):
-            fo._mark_refused_cells(pts_in(row, col, 3), offsets(3), kept, (240, 320), 0)
+        for (row, col), offsets, depth in (((2, 4), one_way, deeper), ((3, 2), every_way, deeper),
+                                           ((3, 5), one_way, as_posed), ((0, 3), one_way, deeper)):
+            fo._mark_refused_cells(pts_in(row, col, 3), offsets(3), depth(3), kept, (240, 320), 0)
     assert np.argwhere(fo.refused_until_ns > 0).tolist() == [[2, 4]]
     gray = to_gray(_followed_person_walk(1)[2][0][0])
     depth = np.full((240, 320), 3.0, np.float32)
@@ -302,4 +307,4 @@ def test_a_cell_is_a_bodys_only_where_most_of_its_tracks_were_refused_and_went_o
     assert inside(fo._detect(gray, depth, np.zeros((0, 2)), stamp_ns=after_ns)).any()
     # a new keyframe starts the count again
     fo._new_keyframe(gray, depth, after_ns, np.zeros((0, 2), np.float32))
-    assert not fo.refused_since_kf.any() and not fo.refused_offset_px.any()
+    assert not fo.refused_since_kf.any() and not fo.refused_offset_px.any() and not fo.refused_depth_sigmas.any()
