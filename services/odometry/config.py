@@ -89,11 +89,14 @@ class OdometryConfig:
     #: 14's distance error 0.82 -> 0.05 %), 3 a little worse (at most +0.18 %); 48 were the same
     #: bit for bit. Off: a second consensus that turns with the gyro is taken whatever its step.
     gyro_rotation_consensus: bool = True
-    #: A new keyframe takes no corners in the image cells where the flow's last steps refused
-    #: most of their tracks (flow.REFUSED_CELL_*): a person the walker follows is refused as soon
-    #: as their points break off the world's motion, but each new keyframe took their corners
-    #: again and its first steps were pulled by them (stops 10, services/odometry/README.md).
-    skip_refused_cells: bool = False
+    #: A new keyframe takes no corners, for 1 s, in the image cells where most of the last
+    #: keyframe's tracks were refused with offsets that go one way, in the image and in depth
+    #: (flow.REFUSED_CELL_*): a person the walker follows is refused as soon as their points break
+    #: off the world's motion, but each new keyframe took their corners again and its first steps
+    #: were pulled by them. On since 2026-12-22: stops 10 2.14 -> 0.82 % drift (distance error
+    #: 0.56 -> 0.06 %); 31 fresh walks no change beyond the spread (services/odometry/README.md,
+    #: "New keyframes that skip where tracks were refused"). It marks some static surfaces too.
+    skip_refused_cells: bool = True
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
     #: 2026-12-14, with the 1500 corners: once their number averages the points' own noise, the
