@@ -122,12 +122,18 @@ REFUSED_CELL_DEPTH_SIGMAS = 3.0
 #: ... and new keyframes take no corners there for this long (s): a person walked behind stays
 #: where they are in the image for seconds; a body that left frees the cells after this.
 REFUSED_CELL_HOLD_S = 1.0
-#: ... except the outermost ring of cells: there flow's window at the coarsest pyramid level
-#: (lk_window_px 15 at 1/4 scale: 30 px each side) is cut by the image edge, and tracks are
+#: ... except the cells within this many cells' width of the image's edges: there flow's window
+#: at the coarsest pyramid level (lk_window_px 15 at 1/4 scale: 30 px each side) is cut by the
+#: image edge, and tracks are
 #: refused for their tracking error, a few in every keyframe, more than are kept where the view
 #: leaves the image (corridor 40, its first 15 s: the side columns were marked in 31 of its 32
 #: keyframes; the offsets there go one way too, so coherence does not tell them from a body).
 REFUSED_CELL_BORDER = 1
+
+
+def refused_grid_shape(height_px: int, width_px: int) -> tuple[int, int]:
+    """(rows, columns) of skip_refused_cells' cells over an image, the last ones partial."""
+    return -(-height_px // REFUSED_CELL_PX), -(-width_px // REFUSED_CELL_PX)
 
 
 def prefilter(gray: np.ndarray, sigma_px: float) -> np.ndarray:
@@ -458,12 +464,13 @@ class FlowOdometry:
     def _detect(self, gray: np.ndarray, depth: np.ndarray, existing: np.ndarray, stamp_ns: int = 0) -> np.ndarray:
         cfg = self.cfg
         mask = ((depth >= cfg.min_depth_m) & (depth <= cfg.max_depth_m)).astype(np.uint8) * 255
-        if self.refused_until_ns is not None:
+        h, w = mask.shape
+        if self.refused_until_ns is not None and self.refused_until_ns.shape == refused_grid_shape(h, w):
+            # (marks of another image size say nothing of this one's cells)
             body = self.refused_until_ns > stamp_ns
             if body.any():
                 self.cells_skipped_keyframes += 1
                 cells = np.kron(body, np.ones((REFUSED_CELL_PX, REFUSED_CELL_PX), bool))
-                h, w = mask.shape
                 mask[cells[:h, :w]] = 0
         for x, y in existing:
             cv2.circle(mask, (int(x), int(y)), cfg.min_feature_distance_px, 0, -1)
@@ -602,7 +609,7 @@ class FlowOdometry:
         far beyond the noise; a static surface's tracks refused for their tracking error have the
         depth the pose gives them, to within the noise);
         ``kept``: the tracks still held now."""
-        gh, gw = -(-shape[0] // REFUSED_CELL_PX), -(-shape[1] // REFUSED_CELL_PX)
+        gh, gw = refused_grid_shape(*shape)
         if self.refused_until_ns is None or self.refused_until_ns.shape != (gh, gw):
             self.refused_until_ns = np.zeros((gh, gw), np.int64)
             self.refused_since_kf = np.zeros((gh, gw), np.int64)
@@ -632,9 +639,13 @@ class FlowOdometry:
             & (np.abs(s_dz) >= REFUSED_CELL_DEPTH_SIGMAS * n_z)
         body = (n_ref >= REFUSED_CELL_MIN_POINTS) & (n_ref >= REFUSED_CELL_SHARE * (n_ref + counts(kept))) & coherent \
             & moved
-        b = REFUSED_CELL_BORDER
-        if b > 0:
-            body[:b, :] = body[-b:, :] = body[:, :b] = body[:, -b:] = False
+        # the ring in pixels: where the image is not a whole number of cells, the last cell is
+        # narrower and the one before it reaches into the edge's band too
+        band_px = REFUSED_CELL_BORDER * REFUSED_CELL_PX
+        lo = np.arange(max(gh, gw)) * REFUSED_CELL_PX
+        inner_r = (lo[:gh] >= band_px) & (lo[:gh] + REFUSED_CELL_PX <= shape[0] - band_px)
+        inner_c = (lo[:gw] >= band_px) & (lo[:gw] + REFUSED_CELL_PX <= shape[1] - band_px)
+        body &= inner_r[:, None] & inner_c[None, :]
         self.refused_until_ns[body] = stamp_ns + int(REFUSED_CELL_HOLD_S * 1e9)
 
     def _calibrate(self, depth_m: np.ndarray) -> None:

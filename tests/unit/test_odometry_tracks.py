@@ -308,3 +308,21 @@ def test_a_cell_is_a_bodys_only_where_most_of_its_tracks_were_refused_and_moved_
     # a new keyframe starts the count again
     fo._new_keyframe(gray, depth, after_ns, np.zeros((0, 2), np.float32))
     assert not fo.refused_since_kf.any() and not fo.refused_offset_px.any() and not fo.refused_depth_sigmas.any()
+
+
+def test_refused_cells_on_an_image_of_partial_cells_and_after_a_change_of_size():
+    # 330 x 250: the last column and row of cells are 10 px wide, so the cells before them reach
+    # into the edge's band too and are not marked; marks of one size are not applied to another
+    intr = default_intrinsics(330, 250)
+    fo = FlowOdometry(intr, OdometryConfig(skip_refused_cells=True))
+    rng = np.random.default_rng(1)
+    one_way = np.array([3.0, 1.0]) + 0.3 * rng.standard_normal((6, 2))
+    deeper = 5.0 + rng.standard_normal(6)
+    for x0, y0 in ((280, 120), (120, 80)):  # cell (3, 7) reaches 320 px, within 40 px of 330
+        fo._mark_refused_cells(rng.uniform([x0, y0], [x0 + 40, y0 + 40], (6, 2)), one_way, deeper, np.zeros((0, 2)),
+                               (250, 330), 0)
+    assert np.argwhere(fo.refused_until_ns > 0).tolist() == [[2, 3]]
+    gray = to_gray(_followed_person_walk(1)[2][0][0])
+    depth = np.full((240, 320), 3.0, np.float32)
+    fo._detect(gray, depth, np.zeros((0, 2)), stamp_ns=1)  # a 320 x 240 image: the 330 x 250 marks left out
+    assert fo.cells_skipped_keyframes == 0
