@@ -51,11 +51,9 @@ def cells_at_keyframes(scenario: str, seed: int, duration_s: float) -> tuple[lis
             n_z, s_dz, s_adz = flow.refused_depth_sigmas
             sx, sy, s_len = flow.refused_offset_px
             cell = fl.REFUSED_CELL_PX
-            gh, gw = n_ref.shape
-            for r, c in np.argwhere((n_ref >= fl.REFUSED_CELL_MIN_POINTS) & (n_z >= fl.REFUSED_CELL_MIN_POINTS)):
-                if min(r, c) < fl.REFUSED_CELL_BORDER or r >= gh - fl.REFUSED_CELL_BORDER \
-                        or c >= gw - fl.REFUSED_CELL_BORDER:
-                    continue
+            inside = fl.refused_cells_inside(*gray.shape)
+            judged = (n_ref >= fl.REFUSED_CELL_MIN_POINTS) & (n_z >= fl.REFUSED_CELL_MIN_POINTS) & inside
+            for r, c in np.argwhere(judged):
                 t = tags[labels_now[-1][r * cell:(r + 1) * cell, c * cell:(c + 1) * cell]]
                 rows.append({"stamp_s": stamp_ns * 1e-9, "cell": [int(r), int(c)], "refused": int(n_ref[r, c]),
                              "offset_px": float(s_len[r, c] / n_ref[r, c]),

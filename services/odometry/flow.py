@@ -124,16 +124,28 @@ REFUSED_CELL_DEPTH_SIGMAS = 3.0
 REFUSED_CELL_HOLD_S = 1.0
 #: ... except the cells within this many cells' width of the image's edges: there flow's window
 #: at the coarsest pyramid level (lk_window_px 15 at 1/4 scale: 30 px each side) is cut by the
-#: image edge, and tracks are
-#: refused for their tracking error, a few in every keyframe, more than are kept where the view
-#: leaves the image (corridor 40, its first 15 s: the side columns were marked in 31 of its 32
-#: keyframes; the offsets there go one way too, so coherence does not tell them from a body).
+#: image edge, and tracks are refused for their tracking error, a few in every keyframe, more
+#: than are kept where the view leaves the image (corridor 40, its first 15 s: the side columns
+#: were marked in 31 of its 32 keyframes; the offsets there go one way too, so coherence does not
+#: tell them from a body).
 REFUSED_CELL_BORDER = 1
 
 
 def refused_grid_shape(height_px: int, width_px: int) -> tuple[int, int]:
     """(rows, columns) of skip_refused_cells' cells over an image, the last ones partial."""
     return -(-height_px // REFUSED_CELL_PX), -(-width_px // REFUSED_CELL_PX)
+
+
+def refused_cells_inside(height_px: int, width_px: int) -> np.ndarray:
+    """The cells (refused_grid_shape) clear of the edge's band of REFUSED_CELL_BORDER cells, in
+    pixels: where the image is not a whole number of cells, the last cell is narrower and the
+    one before it reaches into the band too."""
+    band_px = REFUSED_CELL_BORDER * REFUSED_CELL_PX
+    gh, gw = refused_grid_shape(height_px, width_px)
+    lo_r, lo_c = np.arange(gh) * REFUSED_CELL_PX, np.arange(gw) * REFUSED_CELL_PX
+    inner_r = (lo_r >= band_px) & (lo_r + REFUSED_CELL_PX <= height_px - band_px)
+    inner_c = (lo_c >= band_px) & (lo_c + REFUSED_CELL_PX <= width_px - band_px)
+    return inner_r[:, None] & inner_c[None, :]
 
 
 def prefilter(gray: np.ndarray, sigma_px: float) -> np.ndarray:
@@ -579,8 +591,8 @@ class FlowOdometry:
                 if fallback is not None and (not res.ok or fallback.inliers > res.inliers):
                     res = fallback
         if cfg.skip_refused_cells and res.ok and res.source == "flow":
-            self._mark_refused_cells(res.outlier_pts, res.outlier_residual_px, res.outlier_depth_offset_sigmas, self.tracks,
-                                     gray.shape, stamp_ns)
+            self._mark_refused_cells(res.outlier_pts, res.outlier_residual_px, res.outlier_depth_offset_sigmas,
+                                     self.tracks, gray.shape, stamp_ns)
         # rescan / new keyframe when too few points remain or after a fallback
         alive = int(good.sum())
         if res.source == "orb" or not res.ok or alive < max(cfg.min_points, cfg.keyframe_min_ratio * self.kf_count):
@@ -617,35 +629,31 @@ class FlowOdometry:
             # the number with depth, the sums of their depth offsets (sigmas) and of their sizes
             self.refused_depth_sigmas = np.zeros((3, gh, gw))
 
-        def counts(pts: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-            if len(pts) == 0:
-                return np.zeros((gh, gw))
-            c = np.clip((np.asarray(pts, np.float64) // REFUSED_CELL_PX).astype(int), 0, [gw - 1, gh - 1])
-            return np.bincount(c[:, 1] * gw + c[:, 0], weights, minlength=gh * gw).reshape(gh, gw)
+        def cell_of(pts: np.ndarray) -> np.ndarray:
+            c = np.clip((np.asarray(pts, np.float64).reshape(-1, 2) // REFUSED_CELL_PX).astype(int), 0,
+                        [gw - 1, gh - 1])
+            return c[:, 1] * gw + c[:, 0]
 
-        self.refused_since_kf += counts(refused).astype(np.int64)
+        def counts(cells: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+            return np.bincount(cells, weights, minlength=gh * gw).reshape(gh, gw)
+
+        ref = cell_of(refused)
+        self.refused_since_kf += counts(ref).astype(np.int64)
         r = np.asarray(residual_px, np.float64).reshape(-1, 2)
         for k, wts in enumerate((r[:, 0], r[:, 1], np.hypot(r[:, 0], r[:, 1]))):
-            self.refused_offset_px[k] += counts(refused, wts)
+            self.refused_offset_px[k] += counts(ref, wts)
         dz = np.asarray(depth_offset_sigmas, np.float64).reshape(-1)
         has = np.isfinite(dz)
-        for k, wts in enumerate((np.ones(int(has.sum())), dz[has], np.abs(dz[has]))):
-            self.refused_depth_sigmas[k] += counts(refused[has], wts)
+        for k, wts in enumerate((None, dz[has], np.abs(dz[has]))):
+            self.refused_depth_sigmas[k] += counts(ref[has], wts)
         n_ref = self.refused_since_kf
         sx, sy, s_len = self.refused_offset_px
         coherent = np.hypot(sx, sy) >= REFUSED_CELL_COHERENCE * np.maximum(s_len, 1e-9)
         n_z, s_dz, s_adz = self.refused_depth_sigmas
         moved = (n_z >= REFUSED_CELL_MIN_POINTS) & (np.abs(s_dz) >= REFUSED_CELL_COHERENCE * np.maximum(s_adz, 1e-9)) \
             & (np.abs(s_dz) >= REFUSED_CELL_DEPTH_SIGMAS * n_z)
-        body = (n_ref >= REFUSED_CELL_MIN_POINTS) & (n_ref >= REFUSED_CELL_SHARE * (n_ref + counts(kept))) & coherent \
-            & moved
-        # the ring in pixels: where the image is not a whole number of cells, the last cell is
-        # narrower and the one before it reaches into the edge's band too
-        band_px = REFUSED_CELL_BORDER * REFUSED_CELL_PX
-        lo = np.arange(max(gh, gw)) * REFUSED_CELL_PX
-        inner_r = (lo[:gh] >= band_px) & (lo[:gh] + REFUSED_CELL_PX <= shape[0] - band_px)
-        inner_c = (lo[:gw] >= band_px) & (lo[:gw] + REFUSED_CELL_PX <= shape[1] - band_px)
-        body &= inner_r[:, None] & inner_c[None, :]
+        body = (n_ref >= REFUSED_CELL_MIN_POINTS) & (n_ref >= REFUSED_CELL_SHARE * (n_ref + counts(cell_of(kept)))) \
+            & coherent & moved & refused_cells_inside(*shape)
         self.refused_until_ns[body] = stamp_ns + int(REFUSED_CELL_HOLD_S * 1e9)
 
     def _calibrate(self, depth_m: np.ndarray) -> None:
@@ -767,18 +775,19 @@ class FlowOdometry:
         keep = np.zeros(len(tracked), bool)
         keep[idx[inl]] = True
         outliers = tracked[good][~inl]
-        X_out = P[~inl] @ T_cur_kf[:3, :3].T + T_cur_kf[:3, 3]
-        front = X_out[:, 2] > cfg.min_depth_m  # a point the pose puts behind the camera has no offset
-        residual = np.zeros((len(outliers), 2))
-        residual[front] = outliers[front] - project(X_out[front], self.intr)
-        z_out = z_now[~inl]
-        with np.errstate(invalid="ignore"):
-            depth_off = np.where(front & (z_out > 0), (z_out - X_out[:, 2]) / depth_sigma_m(np.maximum(z_out, 0.0)),
-                                 np.nan)
         self._keep(tracked, keep)
         n_inl = int(inl.sum())
-        return FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers,
-                          residual, depth_off)
+        res = FlowResult(True, T_prev_cur, self._confidence(n_inl, n_good), n_inl, n_good, "ok", "flow", outliers)
+        if cfg.skip_refused_cells:  # the outliers' offsets from the pose, which only it reads
+            X_out = P[~inl] @ T_cur_kf[:3, :3].T + T_cur_kf[:3, 3]
+            front = X_out[:, 2] > cfg.min_depth_m  # a point the pose puts behind the camera has no offset
+            res.outlier_residual_px = np.zeros((len(outliers), 2))
+            res.outlier_residual_px[front] = outliers[front] - project(X_out[front], self.intr)
+            z_out = z_now[~inl]
+            with np.errstate(invalid="ignore"):
+                res.outlier_depth_offset_sigmas = np.where(
+                    front & (z_out > 0), (z_out - X_out[:, 2]) / depth_sigma_m(np.maximum(z_out, 0.0)), np.nan)
+        return res
 
     def _step_to(self, T_cur_kf: np.ndarray) -> np.ndarray:
         """The step (T_prev_cur) that a keyframe pose T_cur_kf makes from the previous frame."""
