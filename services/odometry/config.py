@@ -97,6 +97,17 @@ class OdometryConfig:
     #: 0.56 -> 0.06 %); 31 fresh walks no change beyond the spread (services/odometry/README.md,
     #: "New keyframes that skip where tracks were refused"). It marks some static surfaces too.
     skip_refused_cells: bool = True
+    #: A keyframe made by a flow step anchors again only the tracks that step kept (its
+    #: inliers), not those it refused in the same step (off: all it followed, the refused
+    #: included, so a body's tracks refused in the step that ends a keyframe were re-anchored
+    #: whatever skip_refused_cells' cells said). No effect with carry_points (it carries inliers).
+    keyframe_keeps_inliers: bool = False
+    #: skip_refused_cells marks a cell only where the refused tracks' offsets from the pose
+    #: average at least this many times ransac_reproj_px (0: no such test). A body's own motion
+    #: puts them well past RANSAC's threshold; a static surface's tracks refused for their
+    #: tracking error lie just past it (stops 10, corridor 44: median 3.4-3.5 px on people,
+    #: 2.1-2.2 px elsewhere, with the 2 px threshold).
+    refused_cell_min_offset_ratio: float = 0.0
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
     #: 2026-12-14, with the 1500 corners: once their number averages the points' own noise, the
@@ -178,6 +189,9 @@ class OdometryConfig:
     mask_every_n: int = 3  # node: publish the dynamic mask every n frames
 
     def validate(self) -> None:
+        if self.refused_cell_min_offset_ratio < 0:
+            raise ConfigError(f"config [odometry].refused_cell_min_offset_ratio: expected >= 0, got "
+                              f"{self.refused_cell_min_offset_ratio}")
         if self.dense_weight < 0:
             raise ConfigError(f"config [odometry].dense_weight: expected >= 0, got {self.dense_weight}")
         if self.method not in METHODS:

@@ -597,7 +597,10 @@ class FlowOdometry:
         alive = int(good.sum())
         if res.source == "orb" or not res.ok or alive < max(cfg.min_points, cfg.keyframe_min_ratio * self.kf_count):
             flowed = res.ok and res.source == "flow"
-            keep = tracked[good] if flowed else np.zeros((0, 2), np.float32)
+            if not flowed:
+                keep = np.zeros((0, 2), np.float32)
+            else:  # after a flow step, self.tracks holds its inliers
+                keep = self.tracks if cfg.keyframe_keeps_inliers else tracked[good]
             if flowed and self.calib is not None:
                 self._calibrate(depth_m)
             self._new_keyframe(gray, depth_m, stamp_ns, keep, carry=flowed and cfg.carry_points)
@@ -654,6 +657,9 @@ class FlowOdometry:
             & (np.abs(s_dz) >= REFUSED_CELL_DEPTH_SIGMAS * n_z)
         body = (n_ref >= REFUSED_CELL_MIN_POINTS) & (n_ref >= REFUSED_CELL_SHARE * (n_ref + counts(cell_of(kept)))) \
             & coherent & moved & refused_cells_inside(*shape)
+        min_offset_px = self.cfg.refused_cell_min_offset_ratio * self.cfg.ransac_reproj_px
+        if min_offset_px > 0:  # a body's offsets lie well past RANSAC's threshold, tracking errors just past it
+            body &= s_len >= min_offset_px * np.maximum(n_ref, 1)
         self.refused_until_ns[body] = stamp_ns + int(REFUSED_CELL_HOLD_S * 1e9)
 
     def _calibrate(self, depth_m: np.ndarray) -> None:

@@ -326,3 +326,47 @@ def test_refused_cells_on_an_image_of_partial_cells_and_after_a_change_of_size()
     depth = np.full((240, 320), 3.0, np.float32)
     fo._detect(gray, depth, np.zeros((0, 2)), stamp_ns=1)  # a 320 x 240 image: the 330 x 250 marks left out
     assert fo.cells_skipped_keyframes == 0
+
+
+def test_a_keyframe_made_by_a_flow_step_anchors_only_its_inliers_with_keyframe_keeps_inliers():
+    # the step that ends a keyframe refuses the person's tracks that broke off the world's motion;
+    # off, the new keyframe anchors them again with everything flow followed; on, only the inliers
+    intr, truth, frames = _followed_person_walk(60)
+    refused_kept = {}
+    for inliers_only in (False, True):
+        fo = FlowOdometry(intr, OdometryConfig(keyframe_keeps_inliers=inliers_only))
+        anchored = []
+        new_keyframe = fo._new_keyframe
+        fo._new_keyframe = lambda gray, depth, stamp_ns, keep, carry=False: (
+            anchored.append(np.asarray(keep).reshape(-1, 2).copy()), new_keyframe(gray, depth, stamp_ns, keep, carry))
+        refused_kept[inliers_only] = 0
+        for i, (c, d) in enumerate(frames):
+            R = truth[i - 1][:3, :3].T @ truth[i][:3, :3] if i else None
+            n_kf = len(anchored)
+            res = fo.step(c, d, i * FRAME_NS, R_prev_cur_gyro=R)
+            assert res.ok
+            if len(anchored) > n_kf and res.source == "flow" and len(res.outlier_pts) and len(anchored[-1]):
+                gap = np.linalg.norm(anchored[-1][:, None] - res.outlier_pts[None], axis=2).min(axis=0)
+                refused_kept[inliers_only] += int(np.sum(gap < 1e-3))
+    assert refused_kept[False] > 0 and refused_kept[True] == 0, refused_kept
+
+
+def test_refused_cell_offset_size_test_leaves_out_offsets_just_past_ransacs_threshold():
+    # a body's refused tracks lie well past RANSAC's threshold (2 px); a static surface's, refused
+    # for their tracking error, just past it: with the ratio 1.5 only offsets averaging 3 px or
+    # more mark a cell; without it (0) both do
+    intr = default_intrinsics(320, 240)
+    rng = np.random.default_rng(2)
+    deeper = 5.0 + rng.standard_normal(6)
+    marked = {}
+    for ratio in (0.0, 1.5):
+        fo = FlowOdometry(intr, OdometryConfig(skip_refused_cells=True, ransac_reproj_px=2.0,
+                                               refused_cell_min_offset_ratio=ratio))
+        for (x0, y0), offset_px in (((120, 80), (4.0, 1.0)), ((200, 120), (2.2, 0.4))):
+            off = np.array(offset_px) + 0.1 * rng.standard_normal((6, 2))
+            fo._mark_refused_cells(rng.uniform([x0, y0], [x0 + 40, y0 + 40], (6, 2)), off, deeper, np.zeros((0, 2)),
+                                   (240, 320), 0)
+        marked[ratio] = np.argwhere(fo.refused_until_ns > 0).tolist()
+    assert marked[0.0] == [[2, 3], [3, 5]] and marked[1.5] == [[2, 3]], marked
+    with pytest.raises(ConfigError, match="refused_cell_min_offset_ratio"):
+        OdometryConfig(refused_cell_min_offset_ratio=-1.0).validate()
