@@ -101,12 +101,18 @@ class OdometryConfig:
     #: inliers), not those it refused in the same step (off: all it followed, the refused
     #: included, so a body's tracks refused in the step that ends a keyframe were re-anchored
     #: whatever skip_refused_cells' cells said). No effect with carry_points (it carries inliers).
+    #: Off: measured 2026-12-22 on 8 fresh walks, drift -0.05 +- 0.07 % (5 better), stops 10
+    #: 0.82 -> 0.99 % (services/odometry/README.md, "Two refinements of the cells, measured").
     keyframe_keeps_inliers: bool = False
     #: skip_refused_cells marks a cell only where the refused tracks' offsets from the pose
     #: average at least this many times ransac_reproj_px (0: no such test). A body's own motion
     #: puts them well past RANSAC's threshold; a static surface's tracks refused for their
     #: tracking error lie just past it (stops 10, corridor 44: median 3.4-3.5 px on people,
-    #: 2.1-2.2 px elsewhere, with the 2 px threshold).
+    #: 2.1-2.2 px elsewhere, with the 2 px threshold). Off: a person followed at the walker's
+    #: speed diverges from the pose slowly and is refused just past the threshold, so at 1.25
+    #: or 1.5 the followed-board unit test's keyframes take 9-12 % of their corners on it, as
+    #: without skip_refused_cells; with keyframe_keeps_inliers, 8 fresh walks -0.10 +- 0.06 %
+    #: (6 better) but stops 10 0.82 -> 1.19 % (README, "Two refinements of the cells, measured").
     refused_cell_min_offset_ratio: float = 0.0
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
