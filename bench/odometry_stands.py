@@ -1,0 +1,124 @@
+#!/usr/bin/env python3
+"""Where a stop-and-go walk's heading error accrues: while the walker stands or while they walk.
+
+Runs the automatic odometry over one simulated walk with the default config, aligns the start as
+``bench/odometry.py`` does, and splits the frames by the truth's walking speed. For each part it
+prints the heading (yaw) error gained there, and that gain's share of the final horizontal error
+(a yaw error gained at walked distance s turns the rest of the walk: its lateral effect at the end
+is the angle times the distance still to walk). Per standing segment it also prints how far the
+head turned (the simulated walker looks around) and how many keyframes began.
+
+    bench/odometry_stands.py stops 15 --out results/odometry_stands_stops15.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+#: The walker stands where the truth's distance grows slower than this (m/s): the simulated
+#: stops walk goes at ~0.8-1.0 m/s and stands still with a head that sways by a few cm.
+STANDING_MAX_SPEED_MPS = 0.05
+#: Walks of the bench: the stops walk is the 90-m hall (bench/odometry.py's WALKS).
+WALK_PARAMS = {"stops": {"length_m": 90.0}}
+WALK_DURATION_S = {"stops": 270.0}
+
+
+def run_walk(scenario: str, seed: int, duration_s: float) -> dict:
+    import cv2
+
+    from services.odometry.config import OdometryConfig
+    from services.odometry.fusion import Odometer
+    from services.odometry.inputs import SimulatedWalk
+
+    cv2.setNumThreads(1)
+    src = SimulatedWalk(scenario, seed, duration_s, **WALK_PARAMS.get(scenario, {}))
+    odo = Odometer(src.intrinsics, OdometryConfig(), "auto")
+    T, G, t, dist, kf = [], [], [], [], []
+    for f in src.frames():
+        e = odo.process(f.color_bgr, f.depth_m, f.stamp_ns, f.imu)
+        T.append(e.T_w_c)
+        G.append(f.truth)
+        t.append(f.stamp_ns * 1e-9)
+        dist.append(f.truth_distance_m or 0.0)
+        kf.append(odo.flow.keyframes)
+    return {"T": np.array(T), "G": np.array(G), "t_s": np.array(t), "dist_m": np.array(dist),
+            "keyframes": np.array(kf)}
+
+
+def split(run: dict) -> dict:
+    """The stand / walk split of the heading error (pure: arrays in, numbers out)."""
+    from services.odometry import pose as se3
+
+    T, G, t, dist, kf = run["T"], run["G"], run["t_s"], run["dist_m"], run["keyframes"]
+    Ta = (G[0] @ se3.inv(T[0])) @ T  # the start aligned
+    E = Ta[:, :3, :3] @ np.transpose(G[:, :3, :3], (0, 2, 1))
+    yaw_err = np.arctan2(E[:, 1, 0], E[:, 0, 0])  # the simulator's world is z up
+    err = Ta[:, :3, 3] - G[:, :3, 3]
+    fwd = G[:, :3, 2]
+    head_yaw = np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0]))
+    speed = np.gradient(dist, t)
+    stand = speed < STANDING_MAX_SPEED_MPS
+    d_yaw = np.diff(yaw_err)
+    lateral = d_yaw * (dist[-1] - dist[1:])
+    parts = {}
+    for name, m in (("standing", stand[1:]), ("walking", ~stand[1:])):
+        parts[name] = {"frames_share": float(m.mean()), "yaw_error_gain_deg": float(np.degrees(d_yaw[m].sum())),
+                       "lateral_effect_at_end_m": float(lateral[m].sum()),
+                       "position_error_moved_m": float(np.linalg.norm(np.diff(err, axis=0)[m].sum(0))),
+                       "keyframes": int(np.diff(kf)[m].sum())}
+    edges = np.flatnonzero(np.diff(stand.astype(int))) + 1
+    segments = []
+    for sg in np.split(np.arange(len(t)), edges):
+        if len(sg) < 2:
+            continue
+        turn = np.degrees(head_yaw[sg] - head_yaw[sg[0]])
+        segments.append({"kind": "stand" if stand[sg[0]] else "walk", "from_s": float(t[sg[0]] - t[0]),
+                         "to_s": float(t[sg[-1]] - t[0]),
+                         "yaw_error_gain_mdeg": float(np.degrees(yaw_err[sg[-1]] - yaw_err[sg[0]]) * 1e3),
+                         "head_turn_range_deg": [float(turn.min()), float(turn.max())],
+                         "keyframes": int(kf[sg[-1]] - kf[sg[0]])})
+    final_h = float(np.linalg.norm(err[-1, :2]))
+    return {"gt_distance_m": float(dist[-1]), "final_horizontal_error_m": final_h,
+            "drift_2d_pct": float(100.0 * final_h / dist[-1]) if dist[-1] > 0 else None,
+            "final_yaw_error_deg": float(np.degrees(yaw_err[-1])), "parts": parts, "segments": segments}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("scenario")
+    p.add_argument("seed", type=int)
+    p.add_argument("--duration", type=float, default=None, help="seconds of the walk (default: the bench's)")
+    p.add_argument("--out", required=True)
+    a = p.parse_args(argv)
+    duration_s = a.duration or WALK_DURATION_S.get(a.scenario, 48.0)
+    res = split(run_walk(a.scenario, a.seed, duration_s))
+    print(f"{a.scenario}:{a.seed}: {res['gt_distance_m']:.1f} m, final horizontal error "
+          f"{res['final_horizontal_error_m']:.3f} m ({res['drift_2d_pct']:.2f} %), yaw error {res['final_yaw_error_deg']:+.3f} deg")
+    print(f"{'part':>9} {'frames':>7} {'yaw gain deg':>12} {'lateral at end m':>16} {'keyframes':>9}")
+    for name, r in res["parts"].items():
+        print(f"{name:>9} {r['frames_share'] * 100:6.0f}% {r['yaw_error_gain_deg']:+12.3f} "
+              f"{r['lateral_effect_at_end_m']:+16.3f} {r['keyframes']:9d}")
+    for kind in ("stand", "walk"):
+        g = [s["yaw_error_gain_mdeg"] for s in res["segments"] if s["kind"] == kind]
+        k = [s["keyframes"] for s in res["segments"] if s["kind"] == kind]
+        print(f"{kind} segments: {len(g)}, yaw error gain per segment sd {np.std(g):.0f} mdeg, "
+              f"keyframes per segment median {np.median(k):.0f}")
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"walk": f"{a.scenario}:{a.seed}", "duration_s": duration_s, **res}, indent=1) + "\n")
+    from services.odometry.config import OdometryConfig
+    from wayguide.config import effective_path_for, write_effective
+
+    write_effective(effective_path_for(out), {"odometry": OdometryConfig()})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
