@@ -21,11 +21,14 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from odometry import WALKS  # noqa: E402  (bench/odometry.py)
 
 #: A cell is "a person's" when more than this share of its pixels are on a person.
 PERSON_CELL_SHARE = 0.5
-#: Walks of the bench: the stops walk is the 90-m hall (bench/odometry.py's WALKS).
-WALK_PARAMS = {"stops": {"length_m": 90.0}}
+#: The simulator's parameters of bench/odometry.py's walks (the stops walk: the 90-m hall).
+WALK_PARAMS = {name: params for name, _, params in WALKS}
 
 
 def cells_at_keyframes(scenario: str, seed: int, duration_s: float) -> tuple[list[dict], dict]:

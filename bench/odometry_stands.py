@@ -20,14 +20,19 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
+
+from odometry import WALKS, horizontal_final_error  # noqa: E402  (bench/odometry.py)
 
 #: The walker stands where the truth's distance grows slower than this (m/s): the simulated
 #: stops walk goes at ~0.8-1.0 m/s and stands still with a head that sways by a few cm.
 STANDING_MAX_SPEED_MPS = 0.05
-#: Walks of the bench: the stops walk is the 90-m hall (bench/odometry.py's WALKS).
-WALK_PARAMS = {"stops": {"length_m": 90.0}}
-WALK_DURATION_S = {"stops": 270.0}
+#: (duration_s, simulator parameters) of bench/odometry.py's walks (the stops walk: the 90-m
+#: hall for 270 s), and the duration of a scenario that is not one of them.
+WALK_SETTINGS = {name: (duration_s, params) for name, duration_s, params in WALKS}
+OTHER_WALK_DURATION_S = 48.0
 
 
 def run_walk(scenario: str, seed: int, duration_s: float) -> dict:
@@ -38,7 +43,7 @@ def run_walk(scenario: str, seed: int, duration_s: float) -> dict:
     from services.odometry.inputs import SimulatedWalk
 
     cv2.setNumThreads(1)
-    src = SimulatedWalk(scenario, seed, duration_s, **WALK_PARAMS.get(scenario, {}))
+    src = SimulatedWalk(scenario, seed, duration_s, **WALK_SETTINGS.get(scenario, (None, {}))[1])
     odo = Odometer(src.intrinsics, OdometryConfig(), "auto")
     T, G, t, dist, kf = [], [], [], [], []
     for f in src.frames():
@@ -84,7 +89,7 @@ def split(run: dict) -> dict:
                          "yaw_error_gain_mdeg": float(np.degrees(yaw_err[sg[-1]] - yaw_err[sg[0]]) * 1e3),
                          "head_turn_range_deg": [float(turn.min()), float(turn.max())],
                          "keyframes": int(kf[sg[-1]] - kf[sg[0]])})
-    final_h = float(np.linalg.norm(err[-1, :2]))
+    final_h = horizontal_final_error(T, G)
     return {"gt_distance_m": float(dist[-1]), "final_horizontal_error_m": final_h,
             "drift_2d_pct": float(100.0 * final_h / dist[-1]) if dist[-1] > 0 else None,
             "final_yaw_error_deg": float(np.degrees(yaw_err[-1])), "parts": parts, "segments": segments}
@@ -97,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=None, help="seconds of the walk (default: the bench's)")
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
-    duration_s = a.duration or WALK_DURATION_S.get(a.scenario, 48.0)
+    duration_s = a.duration or WALK_SETTINGS.get(a.scenario, (OTHER_WALK_DURATION_S, {}))[0]
     res = split(run_walk(a.scenario, a.seed, duration_s))
     print(f"{a.scenario}:{a.seed}: {res['gt_distance_m']:.1f} m, final horizontal error "
           f"{res['final_horizontal_error_m']:.3f} m ({res['drift_2d_pct']:.2f} %), yaw error {res['final_yaw_error_deg']:+.3f} deg")
