@@ -111,6 +111,8 @@ def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
         r["gyro_gate"] = summary["gyro_gate"]
         # likewise skip_refused_cells: a walk with no keyframe skipping is the same either way
         r["refused_cells"] = summary["refused_cells"]
+        # and revisit_keyframes: a walk with none taken again is the same either way
+        r["keyframe_revisits"] = summary["keyframe_revisits"]
         r["self_calibration"] = summary["self_calibration"]
         if r["self_calibration"] is not None:  # what the estimate should have found
             true_k, told_k = src.sim.true_intrinsics["front"], src.intrinsics

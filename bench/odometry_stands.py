@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """Where a stop-and-go walk's heading error accrues: while the walker stands or while they walk.
 
-Runs the automatic odometry over one simulated walk with the default config, aligns the start as
-``bench/odometry.py`` does, and splits the frames by the truth's walking speed. For each part it
-prints the heading (yaw) error gained there, and that gain's share of the final horizontal error
-(a yaw error gained at walked distance s turns the rest of the walk: its lateral effect at the end
-is the angle times the distance still to walk). Per standing segment it also prints how far the
-head turned (the simulated walker looks around) and how many keyframes began.
+Runs the automatic odometry over one simulated walk with the default config (or ``--set``'s),
+aligns the start as ``bench/odometry.py`` does, and splits the frames by the truth's walking
+speed. For each part it prints the heading (yaw) error gained there, and that gain's share of the
+final horizontal error (a yaw error gained at walked distance s turns the rest of the walk: its
+lateral effect at the end is the angle times the distance still to walk). Per standing segment it
+also prints how far the head turned (the simulated walker looks around), how many keyframes began
+and how many earlier ones were taken again (revisit_keyframes).
 
     bench/odometry_stands.py stops 15 --out results/odometry_stands_stops15.json
 """
@@ -24,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from odometry import WALKS, horizontal_final_error  # noqa: E402  (bench/odometry.py)
+from odometry import WALKS, horizontal_final_error, parse_overrides  # noqa: E402  (bench/odometry.py)
 
 #: The walker stands where the truth's distance grows slower than this (m/s): the simulated
 #: stops walk goes at ~0.8-1.0 m/s and stands still with a head that sways by a few cm.
@@ -35,7 +36,7 @@ WALK_SETTINGS = {name: (duration_s, params) for name, duration_s, params in WALK
 OTHER_WALK_DURATION_S = 48.0
 
 
-def run_walk(scenario: str, seed: int, duration_s: float) -> dict:
+def run_walk(scenario: str, seed: int, duration_s: float, overrides: dict | None = None) -> dict:
     import cv2
 
     from services.odometry.config import OdometryConfig
@@ -44,8 +45,8 @@ def run_walk(scenario: str, seed: int, duration_s: float) -> dict:
 
     cv2.setNumThreads(1)
     src = SimulatedWalk(scenario, seed, duration_s, **WALK_SETTINGS.get(scenario, (None, {}))[1])
-    odo = Odometer(src.intrinsics, OdometryConfig(), "auto")
-    T, G, t, dist, kf = [], [], [], [], []
+    odo = Odometer(src.intrinsics, OdometryConfig(**(overrides or {})), "auto")
+    T, G, t, dist, kf, rv = [], [], [], [], [], []
     for f in src.frames():
         e = odo.process(f.color_bgr, f.depth_m, f.stamp_ns, f.imu)
         T.append(e.T_w_c)
@@ -53,8 +54,9 @@ def run_walk(scenario: str, seed: int, duration_s: float) -> dict:
         t.append(f.stamp_ns * 1e-9)
         dist.append(f.truth_distance_m or 0.0)
         kf.append(odo.flow.keyframes)
+        rv.append(odo.flow.revisits)
     return {"T": np.array(T), "G": np.array(G), "t_s": np.array(t), "dist_m": np.array(dist),
-            "keyframes": np.array(kf)}
+            "keyframes": np.array(kf), "revisits": np.array(rv)}
 
 
 def split(run: dict) -> dict:
@@ -62,6 +64,7 @@ def split(run: dict) -> dict:
     from services.odometry import pose as se3
 
     T, G, t, dist, kf = run["T"], run["G"], run["t_s"], run["dist_m"], run["keyframes"]
+    rv = run.get("revisits", np.zeros(len(t), int))  # keyframes taken again (revisit_keyframes)
     Ta = (G[0] @ se3.inv(T[0])) @ T  # the start aligned
     E = Ta[:, :3, :3] @ np.transpose(G[:, :3, :3], (0, 2, 1))
     yaw_err = np.arctan2(E[:, 1, 0], E[:, 0, 0])  # the simulator's world is z up
@@ -77,7 +80,7 @@ def split(run: dict) -> dict:
         parts[name] = {"frames_share": float(m.mean()), "yaw_error_gain_deg": float(np.degrees(d_yaw[m].sum())),
                        "lateral_effect_at_end_m": float(lateral[m].sum()),
                        "position_error_moved_m": float(np.linalg.norm(np.diff(err, axis=0)[m].sum(0))),
-                       "keyframes": int(np.diff(kf)[m].sum())}
+                       "keyframes": int(np.diff(kf)[m].sum()), "revisits": int(np.diff(rv)[m].sum())}
     edges = np.flatnonzero(np.diff(stand.astype(int))) + 1
     segments = []
     for sg in np.split(np.arange(len(t)), edges):
@@ -88,7 +91,7 @@ def split(run: dict) -> dict:
                          "to_s": float(t[sg[-1]] - t[0]),
                          "yaw_error_gain_mdeg": float(np.degrees(yaw_err[sg[-1]] - yaw_err[sg[0]]) * 1e3),
                          "head_turn_range_deg": [float(turn.min()), float(turn.max())],
-                         "keyframes": int(kf[sg[-1]] - kf[sg[0]])})
+                         "keyframes": int(kf[sg[-1]] - kf[sg[0]]), "revisits": int(rv[sg[-1]] - rv[sg[0]])})
     final_h = horizontal_final_error(T, G)
     return {"gt_distance_m": float(dist[-1]), "final_horizontal_error_m": final_h,
             "drift_2d_pct": float(100.0 * final_h / dist[-1]) if dist[-1] > 0 else None,
@@ -101,15 +104,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("seed", type=int)
     p.add_argument("--duration", type=float, default=None, help="seconds of the walk (default: the bench's)")
     p.add_argument("--out", required=True)
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override an [odometry] setting (repeatable), as bench/odometry.py's")
     a = p.parse_args(argv)
     duration_s = a.duration or WALK_SETTINGS.get(a.scenario, (OTHER_WALK_DURATION_S, {}))[0]
-    res = split(run_walk(a.scenario, a.seed, duration_s))
+    overrides = parse_overrides(a.set)
+    res = split(run_walk(a.scenario, a.seed, duration_s, overrides))
     print(f"{a.scenario}:{a.seed}: {res['gt_distance_m']:.1f} m, final horizontal error "
           f"{res['final_horizontal_error_m']:.3f} m ({res['drift_2d_pct']:.2f} %), yaw error {res['final_yaw_error_deg']:+.3f} deg")
-    print(f"{'part':>9} {'frames':>7} {'yaw gain deg':>12} {'lateral at end m':>16} {'keyframes':>9}")
+    print(f"{'part':>9} {'frames':>7} {'yaw gain deg':>12} {'lateral at end m':>16} {'keyframes':>9} {'revisits':>8}")
     for name, r in res["parts"].items():
         print(f"{name:>9} {r['frames_share'] * 100:6.0f}% {r['yaw_error_gain_deg']:+12.3f} "
-              f"{r['lateral_effect_at_end_m']:+16.3f} {r['keyframes']:9d}")
+              f"{r['lateral_effect_at_end_m']:+16.3f} {r['keyframes']:9d} {r['revisits']:8d}")
     for kind in ("stand", "walk"):
         g = [s["yaw_error_gain_mdeg"] for s in res["segments"] if s["kind"] == kind]
         k = [s["keyframes"] for s in res["segments"] if s["kind"] == kind]
@@ -117,11 +123,12 @@ def main(argv: list[str] | None = None) -> int:
               f"keyframes per segment median {np.median(k):.0f}")
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"walk": f"{a.scenario}:{a.seed}", "duration_s": duration_s, **res}, indent=1) + "\n")
+    out.write_text(json.dumps({"walk": f"{a.scenario}:{a.seed}", "duration_s": duration_s, "overrides": overrides,
+                               **res}, indent=1) + "\n")
     from services.odometry.config import OdometryConfig
     from wayguide.config import effective_path_for, write_effective
 
-    write_effective(effective_path_for(out), {"odometry": OdometryConfig()})
+    write_effective(effective_path_for(out), {"odometry": OdometryConfig(**overrides)})
     return 0
 
 

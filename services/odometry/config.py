@@ -114,6 +114,18 @@ class OdometryConfig:
     #: without skip_refused_cells; with keyframe_keeps_inliers, 8 fresh walks -0.10 +- 0.06 %
     #: (6 better) but stops 10 0.82 -> 1.19 % (README, "Two refinements of the cells, measured").
     refused_cell_min_offset_ratio: float = 0.0
+    #: While the walker stands and looks around, a new keyframe is not made where a keyframe of
+    #: the same chain (the one being left included) sees the view again (flow.py, _revisit): its
+    #: points are found again from the pose the chain predicts, the pose is solved against them,
+    #: and tracking goes on from that keyframe. Each new keyframe adds its own pose error to the
+    #: heading (its random walk's step); a stand's keyframes taken again add none (on stops 0 and
+    #: 15, 0.42 of 0.72 m and 0.75 of 0.86 m of the final error was gained standing;
+    #: bench/odometry_stands.py). On since 2026-12-22: report walk stops 0 1.37 -> 0.53 % drift;
+    #: 6 stops walks -0.40 +- 0.27 % (4 better; stops 10 and 19 worse); at walking speed it
+    #: never acts (the report's other four walks the same to the last digit;
+    #: services/odometry/README.md, "A stand's keyframes taken again"). Off: a new keyframe
+    #: wherever the last one is left.
+    revisit_keyframes: bool = True
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
     #: 2026-12-14, with the 1500 corners: once their number averages the points' own noise, the

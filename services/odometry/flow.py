@@ -129,6 +129,43 @@ REFUSED_CELL_HOLD_S = 1.0
 #: were marked in 31 of its 32 keyframes; the offsets there go one way too, so coherence does not
 #: tell them from a body).
 REFUSED_CELL_BORDER = 1
+#: revisit_keyframes: an earlier keyframe is taken again only from within this far (m) and this
+#: much rotation (deg) of where it was made. A standing walker's head sways by a few cm; a step
+#: is ~0.7 m, past which the keyframe's points are seen at another scale and from another side.
+#: 8 deg is a tenth of the colour camera's ~86 deg field: the view's overlap is ~90 %.
+REVISIT_MAX_M = 0.15
+REVISIT_MAX_DEG = 8.0
+#: ... the chain's keyframes kept for it (each holds its image and depth: ~2.5 MB at 640x480); a
+#: stand makes one every ~2 s (bench/odometry_stands.py), so this many cover a stand of ~15 s.
+REVISIT_KEPT = 8
+#: ... its points are sought where the chain's pose predicts them, so few pyramid levels; one
+#: found farther than the gate from its prediction is another corner. The chain drifts by
+#: ~0.1 deg per keyframe while standing (~0.7 px at f = 384 px), a few keyframes ~2-3 px.
+REVISIT_LK_LEVELS = 1
+REVISIT_GATE_PX = 6.0
+#: ... it is taken again only where at least this share of its points is found again and agrees
+#: with the pose (the share below which a keyframe is left: keyframe_min_ratio's default), ...
+REVISIT_MIN_SHARE = 0.5
+#: ... and where the pose solved against it is within this of the chain's (m, deg): more than a
+#: stand's chain drifts in seconds (~0.1 deg and ~1 cm per keyframe) is a match gone wrong (a
+#: body that stood in the old view and moved, a repeated texture).
+REVISIT_MAX_CORRECTION_M = 0.05
+REVISIT_MAX_CORRECTION_DEG = 1.0
+
+
+@dataclass
+class StoredKeyframe:
+    """A keyframe kept for revisit_keyframes: its pose in the flow's own chain and its points
+    (their fused depth written back when it is left)."""
+
+    T_w_kf: np.ndarray
+    gray: np.ndarray
+    depth: np.ndarray
+    stamp_ns: int
+    uv: np.ndarray
+    P: np.ndarray
+    sigma: np.ndarray
+    sigma0: np.ndarray
 
 
 def refused_grid_shape(height_px: int, width_px: int) -> tuple[int, int]:
@@ -441,6 +478,10 @@ class FlowOdometry:
         #: keyframes whose corners skipped cells of refused tracks (skip_refused_cells; kept over
         #: resets, for the benchmark: a walk with none is the same walk with the option on or off)
         self.cells_skipped_keyframes = 0
+        #: keyframes taken again (revisit_keyframes) and new keyframes it looked for one instead
+        #: of (kept over resets, for the benchmark)
+        self.revisits = 0
+        self.revisit_tries = 0
         self.reset()
 
     def reset(self) -> None:
@@ -471,6 +512,13 @@ class FlowOdometry:
         self.refused_since_kf: np.ndarray | None = None
         self.refused_offset_px: np.ndarray | None = None
         self.refused_depth_sigmas: np.ndarray | None = None
+        #: revisit_keyframes: the pose of the previous frame in the flow's own chain (the chain
+        #: starts again where a step fails), the chain's recent keyframes, which of them is the
+        #: current one (None: none), and which of its points each track is
+        self.T_w_prev = np.eye(4)
+        self.stored: list[StoredKeyframe] = []
+        self.kf_stored: StoredKeyframe | None = None
+        self.kf_idx = np.zeros(0, int)
 
     # -- features -------------------------------------------------------------------------
     def _detect(self, gray: np.ndarray, depth: np.ndarray, existing: np.ndarray, stamp_ns: int = 0) -> np.ndarray:
@@ -494,15 +542,19 @@ class FlowOdometry:
         return np.zeros((0, 2), np.float32) if pts is None else pts.reshape(-1, 2).astype(np.float32)
 
     def _new_keyframe(self, gray: np.ndarray, depth: np.ndarray, stamp_ns: int, keep: np.ndarray,
-                      carry: bool = False) -> None:
+                      carry: bool = False, T_w_cur: np.ndarray | None = None) -> None:
         """Anchor the kept tracks (their depth now) plus fresh corners in this frame.
 
         ``carry`` (after a flow step, with ``carry_points``): the current inlier tracks keep
         their 3-D points, moved into this frame by the pose just solved and fused with the depth
         measured here, and ``keep`` is ignored. A point then keeps its position for as long as it
         is tracked, so this keyframe's pose error does not pass to the poses solved from it:
-        only the fresh corners inherit it."""
+        only the fresh corners inherit it.
+
+        ``T_w_cur``: this frame's pose in the flow's own chain (revisit_keyframes; None: the chain
+        starts again here)."""
         cfg = self.cfg
+        self._leave_keyframe()
         if carry and len(self.tracks):
             T_cur_kf = se3.inv(self.T_kf_prev)
             P_c = self.kf_P @ T_cur_kf[:3, :3].T + T_cur_kf[:3, 3]
@@ -539,16 +591,38 @@ class FlowOdometry:
         self.kf_sigma = np.concatenate([sig_f, depth_sigma_m(z[ok])])
         self.kf_sigma0 = self.kf_sigma.copy()
         self.kf_count = len(self.tracks)
+        self.kf_idx = np.arange(self.kf_count)
         self.kf_depth = depth
         self.kf_gray = gray
         self.kf_stamp_ns = stamp_ns
         self.T_kf_prev = np.eye(4)
         self.R_kf_prev_gyro = np.eye(3)
         self.keyframes += 1
+        self._clear_refused_counts()
+        if self.cfg.revisit_keyframes and self.mode == "pnp":
+            if T_w_cur is None:  # the chain starts again: its keyframes are not in this one's frame
+                self.stored.clear()
+                T_w_cur = np.eye(4)
+            self.kf_stored = StoredKeyframe(T_w_cur.copy(), gray, depth, stamp_ns, self.kf_uv.copy(),
+                                            self.kf_P.copy(), self.kf_sigma.copy(), self.kf_sigma0.copy())
+            self.stored.append(self.kf_stored)
+            del self.stored[:-REVISIT_KEPT]
+
+    def _clear_refused_counts(self) -> None:
         if self.refused_since_kf is not None:
             self.refused_since_kf[:] = 0
             self.refused_offset_px[:] = 0
             self.refused_depth_sigmas[:] = 0
+
+    def _leave_keyframe(self) -> None:
+        """revisit_keyframes: the depth fused into the current keyframe's points since it was made
+        (or taken again) is written back to its stored copy."""
+        kf = self.kf_stored
+        if kf is None or len(self.kf_idx) != len(self.kf_P):
+            return
+        kf.P[self.kf_idx] = self.kf_P
+        kf.sigma[self.kf_idx] = self.kf_sigma
+        self.kf_stored = None
 
     # -- the step -------------------------------------------------------------------------
     def step(self, color_or_gray: np.ndarray, depth_m: np.ndarray, stamp_ns: int,
@@ -562,6 +636,7 @@ class FlowOdometry:
         gray = prefilter(raw, cfg.track_prefilter_sigma_px)
         if self.prev_gray is None:
             self._new_keyframe(gray, depth_m, stamp_ns, np.zeros((0, 2), np.float32))
+            self.T_w_prev = np.eye(4)
             self._remember(gray, raw, depth_m, stamp_ns)
             return FlowResult(True, np.eye(4), 0.0, 0, len(self.tracks), "first frame")
         dt_s = max((stamp_ns - self.prev_stamp_ns) * 1e-9, 1e-3)
@@ -593,6 +668,8 @@ class FlowOdometry:
         if cfg.skip_refused_cells and res.ok and res.source == "flow":
             self._mark_refused_cells(res.outlier_pts, res.outlier_residual_px, res.outlier_depth_offset_sigmas,
                                      self.tracks, gray.shape, stamp_ns)
+        # this frame's pose in the flow's own chain (None: the step failed, the chain breaks)
+        T_w_cur = self.T_w_prev @ res.T_prev_cur if res.ok and res.T_prev_cur is not None else None
         # rescan / new keyframe when too few points remain or after a fallback
         alive = int(good.sum())
         if res.source == "orb" or not res.ok or alive < max(cfg.min_points, cfg.keyframe_min_ratio * self.kf_count):
@@ -603,11 +680,107 @@ class FlowOdometry:
                 keep = self.tracks if cfg.keyframe_keeps_inliers else tracked[good]
             if flowed and self.calib is not None:
                 self._calibrate(depth_m)
-            self._new_keyframe(gray, depth_m, stamp_ns, keep, carry=flowed and cfg.carry_points)
+            T_w_again = None
+            if flowed and cfg.revisit_keyframes and self.mode == "pnp":
+                T_w_again = self._revisit(gray, depth_m, stamp_ns, T_w_cur, R_gate)
+            if T_w_again is not None:
+                # the step corrected to the pose solved against the keyframe taken again
+                res.T_prev_cur = se3.inv(self.T_w_prev) @ T_w_again
+                res.reason = "ok, an earlier keyframe taken again"
+                T_w_cur = T_w_again
+            else:
+                self._new_keyframe(gray, depth_m, stamp_ns, keep, carry=flowed and cfg.carry_points, T_w_cur=T_w_cur)
+        if T_w_cur is None:
+            T_w_cur = np.eye(4)
+            self.stored.clear()
+        self.T_w_prev = T_w_cur
         self._remember(gray, raw, depth_m, stamp_ns)
         if res.ok and res.T_prev_cur is not None:  # kept over refused steps (for LAST_STEP_MAX_S)
             self.last_step_t, self.last_step_dt_s, self.last_step_ns = res.T_prev_cur[:3, 3].copy(), dt_s, stamp_ns
         return res
+
+    def _revisit(self, gray: np.ndarray, depth_m: np.ndarray, stamp_ns: int, T_w_cur: np.ndarray,
+                 R_gate: np.ndarray | None) -> np.ndarray | None:
+        """revisit_keyframes, where a new keyframe would be made: an earlier keyframe of the chain
+        near this pose (REVISIT_MAX_M, REVISIT_MAX_DEG) whose points are found again in this
+        frame, from where the chain's pose puts them, and hold a pose within
+        REVISIT_MAX_CORRECTION of the chain's. Taken again as the keyframe (its points, image,
+        depth; the tracks where they were found), and this frame's pose in the chain solved
+        against it returned; None where no keyframe is taken again."""
+        cfg = self.cfg
+        intr = self.intr
+        h, w = gray.shape[:2]
+        best = None
+        for kf in self.stored:
+            # (the keyframe being left is one of them: while the walker stands, its tracks are
+            # lost to flow's checks more than to the view, and its points are found again)
+            T_kf_cur = se3.inv(kf.T_w_kf) @ T_w_cur
+            if np.linalg.norm(T_kf_cur[:3, 3]) > REVISIT_MAX_M or \
+                    math.degrees(float(np.linalg.norm(se3.log_so3(T_kf_cur[:3, :3])))) > REVISIT_MAX_DEG:
+                continue
+            T_cur_kf = se3.inv(T_kf_cur)
+            X = kf.P @ T_cur_kf[:3, :3].T + T_cur_kf[:3, 3]
+            front = X[:, 2] > cfg.min_depth_m
+            pred = np.zeros((len(X), 2))
+            pred[front] = project(X[front], intr)
+            m = GUIDED_BORDER_PX
+            seen = front & (pred[:, 0] >= m) & (pred[:, 0] < w - m) & (pred[:, 1] >= m) & (pred[:, 1] < h - m)
+            need = max(cfg.min_points, REVISIT_MIN_SHARE * len(kf.P))
+            if seen.sum() >= need and (best is None or seen.sum() > best[3].sum()):
+                best = (kf, T_cur_kf, pred, seen, need)
+        if best is None:
+            return None
+        self.revisit_tries += 1
+        kf, T_guess, pred, seen, need = best
+        idx = np.flatnonzero(seen)
+        p1, good = track_forward_backward(kf.gray, gray, kf.uv[idx], pred[idx], cfg.lk_window_px, REVISIT_LK_LEVELS,
+                                          cfg.fb_max_px)
+        good &= np.linalg.norm(p1 - pred[idx], axis=1) < REVISIT_GATE_PX
+        # a point whose depth now is off where the chain puts it moved (a body) or is another surface
+        z_now = sample_depth(depth_m, p1, cfg.min_depth_m, cfg.max_depth_m)
+        X = kf.P[idx] @ T_guess[:3, :3].T + T_guess[:3, 3]
+        sig_now = depth_sigma_m(np.where(z_now > 0, z_now, 1.0))
+        good &= (z_now <= 0) | (np.abs(X[:, 2] - z_now) < CARRIED_GATE_SIGMA * np.hypot(kf.sigma[idx], sig_now))
+        if good.sum() < need:
+            return None
+        idx, p1, z_now = idx[good], p1[good], z_now[good]
+        P = kf.P[idx]
+        T_cur_kf, inl = pnp_ransac(P, p1, intr, cfg.ransac_reproj_px)
+        if T_cur_kf is None or inl.sum() < need:
+            return None
+        if cfg.refine_depth:
+            T_cur_kf = self._refine(T_cur_kf, P[inl], p1[inl], z_now[inl],
+                                    self._dense(kf.depth, depth_m, int(inl.sum())),
+                                    self._ref_sigma(P[inl], kf.sigma[idx][inl]))
+        T_w_again = kf.T_w_kf @ se3.inv(T_cur_kf)
+        corr = se3.inv(T_w_cur) @ T_w_again
+        if np.linalg.norm(corr[:3, 3]) > REVISIT_MAX_CORRECTION_M or \
+                math.degrees(float(np.linalg.norm(se3.log_so3(corr[:3, :3])))) > REVISIT_MAX_CORRECTION_DEG:
+            log.debug("keyframe of %d not taken again: it is %.3f m, %.2f deg off the chain", kf.stamp_ns,
+                      float(np.linalg.norm(corr[:3, 3])), math.degrees(float(np.linalg.norm(se3.log_so3(corr[:3, :3])))))
+            return None
+        if self._gyro_disagrees_deg(se3.inv(self.T_w_prev) @ T_w_again, R_gate) is not None:
+            return None
+        # taken again: tracking goes on from it
+        self._leave_keyframe()
+        idx, p1 = idx[inl], p1[inl]
+        self.kf_stored = kf
+        self.kf_idx = idx
+        self.tracks = p1.astype(np.float32)
+        self.kf_uv = kf.uv[idx].copy()
+        self.kf_P = kf.P[idx].copy()
+        self.kf_sigma = kf.sigma[idx].copy()
+        self.kf_sigma0 = kf.sigma0[idx].copy()
+        self.kf_count = len(idx)
+        self.kf_depth = kf.depth
+        self.kf_gray = kf.gray
+        # the speed gate measures from here: the points' depth was just checked against the pose
+        self.kf_stamp_ns = stamp_ns
+        self.T_kf_prev = se3.inv(T_cur_kf)
+        self.R_kf_prev_gyro = self.T_kf_prev[:3, :3].copy()
+        self._clear_refused_counts()
+        self.revisits += 1
+        return T_w_again
 
     def _mark_refused_cells(self, refused: np.ndarray, residual_px: np.ndarray, depth_offset_sigmas: np.ndarray,
                             kept: np.ndarray, shape: tuple[int, int], stamp_ns: int) -> None:
@@ -697,6 +870,7 @@ class FlowOdometry:
         self.kf_sigma = self.kf_sigma[keep]
         self.kf_sigma0 = self.kf_sigma0[keep]
         self.kf_uv = self.kf_uv[keep]
+        self.kf_idx = self.kf_idx[keep]
 
     def _gyro_disagrees_deg(self, T_prev_cur: np.ndarray, R_prev_cur_gyro: np.ndarray | None) -> float | None:
         """How far (deg) a step's rotation is from the gyro's beyond the gate; None where it agrees

@@ -365,6 +365,7 @@ class Odometer:
                 "wall_heading": {"frames_held": self.walls.corrected_frames, "landmarks": len(self.walls.landmarks)},
                 "gyro_gate": {"refused": self.flow.gate_refused, "recovered": self.flow.gate_recovered},
                 "refused_cells": {"keyframes_skipping": self.flow.cells_skipped_keyframes},
+                "keyframe_revisits": {"sought": self.flow.revisit_tries, "taken": self.flow.revisits},
                 "self_calibration": self.flow.calib.summary() if self.flow.calib is not None else None}
 
 

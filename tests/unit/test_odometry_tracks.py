@@ -337,8 +337,8 @@ def test_a_keyframe_made_by_a_flow_step_anchors_only_its_inliers_with_keyframe_k
         fo = FlowOdometry(intr, OdometryConfig(keyframe_keeps_inliers=inliers_only))
         anchored = []
         new_keyframe = fo._new_keyframe
-        fo._new_keyframe = lambda gray, depth, stamp_ns, keep, carry=False: (
-            anchored.append(np.asarray(keep).reshape(-1, 2).copy()), new_keyframe(gray, depth, stamp_ns, keep, carry))
+        fo._new_keyframe = lambda gray, depth, stamp_ns, keep, carry=False, **kw: (
+            anchored.append(np.asarray(keep).reshape(-1, 2).copy()), new_keyframe(gray, depth, stamp_ns, keep, carry, **kw))
         refused_kept[inliers_only] = 0
         for i, (c, d) in enumerate(frames):
             R = truth[i - 1][:3, :3].T @ truth[i][:3, :3] if i else None
@@ -370,3 +370,78 @@ def test_refused_cell_offset_size_test_leaves_out_offsets_just_past_ransacs_thre
     assert marked[0.0] == [[2, 3], [3, 5]] and marked[1.5] == [[2, 3]], marked
     with pytest.raises(ConfigError, match="refused_cell_min_offset_ratio"):
         OdometryConfig(refused_cell_min_offset_ratio=-1.0).validate()
+
+
+@pytest.fixture(scope="module")
+def look_around():
+    """A walker standing in the room and looking around: the head turns 25 deg each way and
+    back (2 s a swing) and sways 1 cm, with depth noise of the odometry's own model. The gyro's
+    rotation is the truth's."""
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=3, front_m=12.0), intr)
+    rng = np.random.default_rng(5)
+    period = 80
+    truth = [se3.make(se3.exp_so3([0.0, math.radians(25) * math.sin(2 * math.pi * i / period), 0.0]),
+                      [0.01 * math.sin(i / 13), 0.0, 0.0]) for i in range(2 * period + 1)]
+    frames = []
+    for T in truth:
+        c, d = scene.render(T)
+        noisy = np.where(d > 0, d + rng.standard_normal(d.shape).astype(np.float32) * depth_sigma_m(d).astype(np.float32), 0)
+        frames.append((c, noisy.astype(np.float32)))
+    return intr, frames, truth
+
+
+def _stand(intr, frames, truth, cfg, spoil=None):
+    fo = FlowOdometry(intr, cfg)
+    T = np.eye(4)
+    for i, (c, d) in enumerate(frames):
+        if spoil is not None and i == spoil[0]:
+            spoil[1](fo)
+        r = fo.step(c, d, i * FRAME_NS, truth[i - 1][:3, :3].T @ truth[i][:3, :3] if i else None)
+        assert r.ok, r.reason
+        if i:
+            T = T @ r.T_prev_cur
+    return fo, se3.relative_error(np.eye(4), T, np.eye(4), truth[-1])
+
+
+def test_a_stands_keyframes_are_taken_again_and_its_heading_error_does_not_add_up(look_around):
+    # each new keyframe adds its pose error to the chain; looking back at a view an earlier
+    # keyframe holds, that keyframe is taken again and the chain's pose is solved against it
+    intr, frames, truth = look_around
+    off, (t_off, r_off) = _stand(intr, frames, truth, OdometryConfig(self_calibrate=False, revisit_keyframes=False))
+    on, (t_on, r_on) = _stand(intr, frames, truth, OdometryConfig(self_calibrate=False, revisit_keyframes=True))
+    assert off.revisits == 0 and on.revisits >= 2
+    assert on.keyframes < off.keyframes
+    assert r_on < r_off and r_on < 0.08  # deg, back where it started
+    assert t_on < 0.01
+
+
+def test_a_keyframe_is_not_taken_again_where_its_pose_is_far_off_the_chains(look_around):
+    # a keyframe whose pose in the chain is 2 deg off what its points say now (a match gone
+    # wrong, a body that stood there) is past what a stand drifts: new keyframes are made instead
+    intr, frames, truth = look_around
+
+    def spoil(fo):
+        for kf in fo.stored:
+            kf.T_w_kf = kf.T_w_kf @ se3.make(se3.exp_so3([0.0, math.radians(2.0), 0.0]), np.zeros(3))
+
+    # (the first keyframe is taken again at frame 41, when half its tracks are lost, and sought
+    # again at frame 83, when the view swings back to it)
+    fo, _ = _stand(intr, frames[:90], truth[:90], OdometryConfig(self_calibrate=False, revisit_keyframes=True),
+                   spoil=(60, spoil))
+    assert fo.revisit_tries == 2 and fo.revisits == 1
+    assert fo.keyframes == 2
+
+
+def test_the_chain_of_keyframes_starts_again_where_a_step_fails(look_around):
+    intr, frames, truth = look_around
+    fo = FlowOdometry(intr, OdometryConfig(self_calibrate=False, revisit_keyframes=True))
+    for i in range(10):
+        c, d = frames[i]
+        assert fo.step(c, d, i * FRAME_NS).ok
+    assert len(fo.stored) == 1
+    c, d = frames[10]
+    r = fo.step(np.zeros_like(c), d, 10 * FRAME_NS)  # a blank frame (the lens covered): no pose
+    assert not r.ok
+    assert len(fo.stored) <= 1 and all(kf.stamp_ns == 10 * FRAME_NS for kf in fo.stored)
+    assert np.allclose(fo.T_w_prev, np.eye(4))
