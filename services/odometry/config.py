@@ -120,12 +120,12 @@ class OdometryConfig:
     #: and tracking goes on from that keyframe. Each new keyframe adds its own pose error to the
     #: heading (its random walk's step); a stand's keyframes taken again add none (on stops 0 and
     #: 15, 0.42 of 0.72 m and 0.75 of 0.86 m of the final error was gained standing;
-    #: bench/odometry_stands.py). On since 2026-12-22: report walk stops 0 1.37 -> 0.53 % drift;
-    #: 6 stops walks -0.40 +- 0.27 % (4 better; stops 10 and 19 worse); at walking speed it
-    #: never acts (the report's other four walks the same to the last digit;
-    #: services/odometry/README.md, "A stand's keyframes taken again"). Off: a new keyframe
-    #: wherever the last one is left.
-    revisit_keyframes: bool = True
+    #: bench/odometry_stands.py). Off: measured 2026-12-22, the walks of that analysis gained
+    #: (report walk stops 0 1.37 -> 0.53 % drift, stops 15 1.65 -> 0.40 %) but 4 fresh stops
+    #: walks did not (19-22: +0.23, -0.77, +0.01, +0.15 %); 8 stops walks -0.28 +- 0.21 % (4
+    #: better). At walking speed it never acts (services/odometry/README.md, "A stand's
+    #: keyframes taken again").
+    revisit_keyframes: bool = False
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
     #: 2026-12-14, with the 1500 corners: once their number averages the points' own noise, the
