@@ -121,10 +121,10 @@ class OdometryConfig:
     #: heading (its random walk's step); a stand's keyframes taken again add none (on stops 0 and
     #: 15, 0.42 of 0.72 m and 0.75 of 0.86 m of the final error was gained standing;
     #: bench/odometry_stands.py). Off: measured 2026-12-22, the walks of that analysis gained
-    #: (report walk stops 0 1.37 -> 0.53 % drift, stops 15 1.65 -> 0.40 %) but 4 fresh stops
-    #: walks did not (19-22: +0.23, -0.77, +0.01, +0.15 %); 8 stops walks -0.28 +- 0.21 % (4
-    #: better). At walking speed it never acts (services/odometry/README.md, "A stand's
-    #: keyframes taken again").
+    #: (report walk stops 0 1.37 -> 0.53 % drift, stops 15 1.65 -> 0.40 %) but 6 fresh stops
+    #: walks did not (19-24: +0.23, -0.77, +0.01, +0.15, +0.60, -0.07 %); 10 stops walks -0.17
+    #: +- 0.19 % (5 better). At walking speed it never acts (services/odometry/README.md, "A
+    #: stand's keyframes taken again").
     revisit_keyframes: bool = False
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
