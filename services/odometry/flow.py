@@ -240,6 +240,24 @@ def rotate_pixels(pts: np.ndarray, R_to_from: np.ndarray, intr: Intrinsics) -> n
     return project(r, intr)
 
 
+def in_view(X: np.ndarray, intr: Intrinsics, shape: tuple[int, int], border_px: float,
+            min_depth_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where the camera-frame points ``X`` project (n x 2; zeros for those not in front), and
+    which are in front (beyond ``min_depth_m``) and at least ``border_px`` inside an image of
+    ``shape`` (h, w)."""
+    h, w = shape[:2]
+    front = X[:, 2] > min_depth_m
+    q = np.zeros((len(X), 2))
+    q[front] = project(X[front], intr)
+    m = border_px
+    return q, front & (q[:, 0] >= m) & (q[:, 0] < w - m) & (q[:, 1] >= m) & (q[:, 1] < h - m)
+
+
+def depth_fits(z_a_m: np.ndarray, sigma_a_m: np.ndarray, z_b_m: np.ndarray, sigma_b_m: np.ndarray) -> np.ndarray:
+    """Two depths of one point agree within CARRIED_GATE_SIGMA of their joint noise."""
+    return np.abs(z_a_m - z_b_m) < CARRIED_GATE_SIGMA * np.hypot(sigma_a_m, sigma_b_m)
+
+
 def pnp_ransac(P: np.ndarray, p: np.ndarray, intr: Intrinsics, reproj_px: float,
                T_guess: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray]:
     """T_cur_ref from 3-D points in the reference frame and their 2-D positions now; inlier mask."""
@@ -566,8 +584,7 @@ class FlowOdometry:
             # a point that no longer fits (its depth now or its pixel disagrees with where the pose
             # puts it: a body that moved, a track that slid onto another surface) starts again here
             off_px = np.linalg.norm(project(P_c, self.intr) - c_uv, axis=1)
-            fits = (off_px < CARRIED_MAX_OFF_PX) & (~has | (np.abs(P_c[:, 2] - z_m)
-                                                            < CARRIED_GATE_SIGMA * np.hypot(sig_c, sig_m)))
+            fits = (off_px < CARRIED_MAX_OFF_PX) & (~has | depth_fits(P_c[:, 2], sig_c, z_m, sig_m))
             z_f, sig_f = fuse_depth_m(P_c[:, 2], sig_c, z_m, np.where(has, sig_m, np.inf))
             sig_f = np.maximum(sig_f, CARRIED_SIGMA_FLOOR * depth_sigma_m(z_f))
             P_c = P_c * (z_f / P_c[:, 2])[:, None]  # along the point's own ray: its bearing is kept
@@ -690,10 +707,8 @@ class FlowOdometry:
                 T_w_cur = T_w_again
             else:
                 self._new_keyframe(gray, depth_m, stamp_ns, keep, carry=flowed and cfg.carry_points, T_w_cur=T_w_cur)
-        if T_w_cur is None:
-            T_w_cur = np.eye(4)
-            self.stored.clear()
-        self.T_w_prev = T_w_cur
+        # (a failed step made a new keyframe above, which began the chain again at it)
+        self.T_w_prev = np.eye(4) if T_w_cur is None else T_w_cur
         self._remember(gray, raw, depth_m, stamp_ns)
         if res.ok and res.T_prev_cur is not None:  # kept over refused steps (for LAST_STEP_MAX_S)
             self.last_step_t, self.last_step_dt_s, self.last_step_ns = res.T_prev_cur[:3, 3].copy(), dt_s, stamp_ns
@@ -709,22 +724,16 @@ class FlowOdometry:
         against it returned; None where no keyframe is taken again."""
         cfg = self.cfg
         intr = self.intr
-        h, w = gray.shape[:2]
         best = None
         for kf in self.stored:
             # (the keyframe being left is one of them: while the walker stands, its tracks are
             # lost to flow's checks more than to the view, and its points are found again)
             T_kf_cur = se3.inv(kf.T_w_kf) @ T_w_cur
-            if np.linalg.norm(T_kf_cur[:3, 3]) > REVISIT_MAX_M or \
-                    math.degrees(float(np.linalg.norm(se3.log_so3(T_kf_cur[:3, :3])))) > REVISIT_MAX_DEG:
+            if np.linalg.norm(T_kf_cur[:3, 3]) > REVISIT_MAX_M or se3.angle_deg(T_kf_cur[:3, :3]) > REVISIT_MAX_DEG:
                 continue
             T_cur_kf = se3.inv(T_kf_cur)
-            X = kf.P @ T_cur_kf[:3, :3].T + T_cur_kf[:3, 3]
-            front = X[:, 2] > cfg.min_depth_m
-            pred = np.zeros((len(X), 2))
-            pred[front] = project(X[front], intr)
-            m = GUIDED_BORDER_PX
-            seen = front & (pred[:, 0] >= m) & (pred[:, 0] < w - m) & (pred[:, 1] >= m) & (pred[:, 1] < h - m)
+            pred, seen = in_view(kf.P @ T_cur_kf[:3, :3].T + T_cur_kf[:3, 3], intr, gray.shape, GUIDED_BORDER_PX,
+                                 cfg.min_depth_m)
             need = max(cfg.min_points, REVISIT_MIN_SHARE * len(kf.P))
             if seen.sum() >= need and (best is None or seen.sum() > best[3].sum()):
                 best = (kf, T_cur_kf, pred, seen, need)
@@ -740,7 +749,7 @@ class FlowOdometry:
         z_now = sample_depth(depth_m, p1, cfg.min_depth_m, cfg.max_depth_m)
         X = kf.P[idx] @ T_guess[:3, :3].T + T_guess[:3, 3]
         sig_now = depth_sigma_m(np.where(z_now > 0, z_now, 1.0))
-        good &= (z_now <= 0) | (np.abs(X[:, 2] - z_now) < CARRIED_GATE_SIGMA * np.hypot(kf.sigma[idx], sig_now))
+        good &= (z_now <= 0) | depth_fits(X[:, 2], kf.sigma[idx], z_now, sig_now)
         if good.sum() < need:
             return None
         idx, p1, z_now = idx[good], p1[good], z_now[good]
@@ -754,10 +763,10 @@ class FlowOdometry:
                                     self._ref_sigma(P[inl], kf.sigma[idx][inl]))
         T_w_again = kf.T_w_kf @ se3.inv(T_cur_kf)
         corr = se3.inv(T_w_cur) @ T_w_again
-        if np.linalg.norm(corr[:3, 3]) > REVISIT_MAX_CORRECTION_M or \
-                math.degrees(float(np.linalg.norm(se3.log_so3(corr[:3, :3])))) > REVISIT_MAX_CORRECTION_DEG:
-            log.debug("keyframe of %d not taken again: it is %.3f m, %.2f deg off the chain", kf.stamp_ns,
-                      float(np.linalg.norm(corr[:3, 3])), math.degrees(float(np.linalg.norm(se3.log_so3(corr[:3, :3])))))
+        corr_m, corr_deg = float(np.linalg.norm(corr[:3, 3])), se3.angle_deg(corr[:3, :3])
+        if corr_m > REVISIT_MAX_CORRECTION_M or corr_deg > REVISIT_MAX_CORRECTION_DEG:
+            log.debug("keyframe of %d not taken again: it is %.3f m, %.2f deg off the chain", kf.stamp_ns, corr_m,
+                      corr_deg)
             return None
         if self._gyro_disagrees_deg(se3.inv(self.T_w_prev) @ T_w_again, R_gate) is not None:
             return None
@@ -877,8 +886,8 @@ class FlowOdometry:
         (or with no gyro, or the gate off)."""
         if R_prev_cur_gyro is None or not self.cfg.gyro_gate:
             return None
-        off_deg = math.degrees(float(np.linalg.norm(se3.log_so3(T_prev_cur[:3, :3].T @ R_prev_cur_gyro))))
-        gyro_deg = math.degrees(float(np.linalg.norm(se3.log_so3(R_prev_cur_gyro))))
+        off_deg = se3.angle_deg(T_prev_cur[:3, :3].T @ R_prev_cur_gyro)
+        gyro_deg = se3.angle_deg(R_prev_cur_gyro)
         return off_deg if off_deg > GYRO_GATE_DEG + GYRO_GATE_SHARE * gyro_deg else None
 
     def _confidence(self, inliers: int, total: int) -> float:
@@ -1030,7 +1039,7 @@ class FlowOdometry:
         X = backproject(p, z_now, self.intr) @ T_kf_cur[:3, :3].T + T_kf_cur[:3, 3]
         z_k = np.einsum("ni,ni->n", X, ray) / np.einsum("ni,ni->n", ray, ray)  # nearest point of the ray
         sig = self.kf_sigma[idx]
-        ok = np.abs(z_k - P[:, 2]) < CARRIED_GATE_SIGMA * np.hypot(sig, sig_now)
+        ok = depth_fits(z_k, sig_now, P[:, 2], sig)
         z_f, sig_f = fuse_depth_m(P[:, 2], sig, z_k, sig_now)
         sig_f = np.maximum(sig_f, CARRIED_SIGMA_FLOOR * self.kf_sigma0[idx])
         i = idx[ok]
@@ -1116,10 +1125,7 @@ class FlowOdometry:
         vv, uu = np.nonzero((z_all >= cfg.min_depth_m) & (z_all <= cfg.max_depth_m))
         X_all = backproject(np.column_stack([uu, vv]).astype(np.float64), z_all[vv, uu], intr)
         X_all = X_all @ T_cur_prev[:3, :3].T + T_cur_prev[:3, 3]
-        q_all = project(X_all, intr)
-        m = GUIDED_BORDER_PX
-        seen = (X_all[:, 2] > cfg.min_depth_m) & (q_all[:, 0] >= m) & (q_all[:, 0] < w - m) \
-            & (q_all[:, 1] >= m) & (q_all[:, 1] < h - m)
+        _, seen = in_view(X_all, intr, gray.shape, GUIDED_BORDER_PX, cfg.min_depth_m)
         mask = np.zeros((h, w), np.uint8)
         mask[vv[seen], uu[seen]] = 255
         p0 = cv2.goodFeaturesToTrack(self.prev_gray, GUIDED_FEATURES, cfg.feature_quality, GUIDED_MIN_DISTANCE_PX,
