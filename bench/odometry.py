@@ -51,8 +51,45 @@ def horizontal_final_error(est, gt) -> float:
     return float(np.linalg.norm(e - up * (e @ up)))
 
 
-def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
+def run_odometers(src, cfg: OdometryConfig, methods: tuple[str, ...], on_frame=None) -> dict:
+    """Every frame of the walk ``src`` fed to one ``Odometer`` per method (one rendering for all).
+
+    Returns the frames' stamps (s), truths and walked distances (m), and per method the poses,
+    the ms per frame, the last estimate, the odometer itself, and the crash (a crash is a result of
+    the benchmark: recorded, not hidden; the method's pose is held from there). ``on_frame(odos)``,
+    when given, is called after each frame (what a caller records per frame besides the pose)."""
     from services.odometry.fusion import Odometer
+
+    odos = {m: Odometer(src.intrinsics, cfg, m) for m in methods}
+    poses = {m: [] for m in methods}
+    ms = {m: [] for m in methods}
+    last = {}
+    crashed: dict[str, str] = {}
+    stamps, gts, dists = [], [], []
+    for f in src.frames():
+        stamps.append(f.stamp_ns * 1e-9)
+        gts.append(f.truth)
+        dists.append(f.truth_distance_m or 0.0)
+        for m in methods:
+            if m in crashed:
+                poses[m].append(poses[m][-1] if poses[m] else np.eye(4))
+                continue
+            try:
+                e = odos[m].process(f.color_bgr, f.depth_m, f.stamp_ns, f.imu)
+            except Exception as exc:  # recorded in the result, see above
+                crashed[m] = f"frame {f.seq}: {type(exc).__name__}: {exc}"
+                poses[m].append(poses[m][-1] if poses[m] else np.eye(4))
+                continue
+            poses[m].append(e.T_w_c)
+            ms[m].append(e.ms)
+            last[m] = e
+        if on_frame is not None:
+            on_frame(odos)
+    return {"stamps_s": stamps, "truths": gts, "distances_m": dists, "poses": poses, "ms": ms, "last": last,
+            "odometers": odos, "crashed": crashed}
+
+
+def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
     from services.odometry.inputs import SimulatedWalk
 
     import cv2
@@ -61,30 +98,10 @@ def one_walk(job: tuple[str, int, float, tuple[str, ...], dict]) -> dict:
     scenario, seed, duration, methods, params, overrides = job
     t0 = time.time()
     src = SimulatedWalk(scenario, seed, duration, **params)
-    cfg = OdometryConfig(**overrides)
-    odos = {m: Odometer(src.intrinsics, cfg, m) for m in methods}
-    poses = {m: [] for m in methods}
-    ms = {m: [] for m in methods}
-    last = {}
-    crashed: dict[str, str] = {}
-    stamps, gts, dist = [], [], 0.0
-    for f in src.frames():
-        stamps.append(f.stamp_ns * 1e-9)
-        gts.append(f.truth)
-        dist = f.truth_distance_m or 0.0
-        for m in methods:
-            if m in crashed:
-                poses[m].append(poses[m][-1] if poses[m] else np.eye(4))
-                continue
-            try:
-                e = odos[m].process(f.color_bgr, f.depth_m, f.stamp_ns, f.imu)
-            except Exception as exc:  # a crash is a result of the benchmark: recorded, not hidden
-                crashed[m] = f"frame {f.seq}: {type(exc).__name__}: {exc}"
-                poses[m].append(poses[m][-1] if poses[m] else np.eye(4))
-                continue
-            poses[m].append(e.T_w_c)
-            ms[m].append(e.ms)
-            last[m] = e
+    ran = run_odometers(src, OdometryConfig(**overrides), methods)
+    stamps, gts, poses, ms, last = ran["stamps_s"], ran["truths"], ran["poses"], ran["ms"], ran["last"]
+    odos, crashed = ran["odometers"], ran["crashed"]
+    dist = ran["distances_m"][-1] if stamps else 0.0
     rows = []
     for m in methods:
         r = {"walk": f"{scenario}:{seed}", "method": m, "frames": len(stamps), "gt_distance_m": dist,

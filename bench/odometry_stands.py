@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from odometry import WALKS, horizontal_final_error, parse_overrides  # noqa: E402  (bench/odometry.py)
+from odometry import WALKS, horizontal_final_error, parse_overrides, run_odometers  # noqa: E402  (bench/odometry.py)
 
 #: The walker stands where the truth's distance grows slower than this (m/s): the simulated
 #: stops walk goes at ~0.8-1.0 m/s and stands still with a head that sways by a few cm.
@@ -37,27 +37,26 @@ OTHER_WALK_DURATION_S = 48.0
 
 
 def run_walk(scenario: str, seed: int, duration_s: float, overrides: dict | None = None) -> dict:
+    """The automatic odometry over the walk (``bench/odometry.py``'s loop), with its flow's
+    keyframe and revisit counts after each frame."""
     import cv2
 
     from services.odometry.config import OdometryConfig
-    from services.odometry.fusion import Odometer
     from services.odometry.inputs import SimulatedWalk
 
     cv2.setNumThreads(1)
     src = SimulatedWalk(scenario, seed, duration_s, **WALK_SETTINGS.get(scenario, (None, {}))[1])
-    odo = Odometer(src.intrinsics, OdometryConfig(**(overrides or {})), "auto")
-    T, G, t, dist, kf, rv = [], [], [], [], [], []
-    for f in src.frames():
-        e = odo.process(f.color_bgr, f.depth_m, f.stamp_ns, f.imu)
-        T.append(e.T_w_c)
-        G.append(f.truth)
-        t.append(f.stamp_ns * 1e-9)
-        dist.append(f.truth_distance_m or 0.0)
-        kf.append(odo.flow.keyframes)
-        rv.append(odo.flow.revisits)
-    return {"T": np.array(T), "G": np.array(G), "t_s": np.array(t), "dist_m": np.array(dist),
-            "keyframes": np.array(kf), "revisits": np.array(rv)}
+    kf, rv = [], []
 
+    def counts(odos: dict) -> None:
+        kf.append(odos["auto"].flow.keyframes)
+        rv.append(odos["auto"].flow.revisits)
+
+    ran = run_odometers(src, OdometryConfig(**(overrides or {})), ("auto",), counts)
+    if ran["crashed"]:
+        raise RuntimeError(f"{scenario}:{seed}: the odometry crashed at {ran['crashed']['auto']}")
+    return {"T": np.array(ran["poses"]["auto"]), "G": np.array(ran["truths"]), "t_s": np.array(ran["stamps_s"]),
+            "dist_m": np.array(ran["distances_m"]), "keyframes": np.array(kf), "revisits": np.array(rv)}
 
 def split(run: dict) -> dict:
     """The stand / walk split of the heading error (pure: arrays in, numbers out)."""
@@ -110,8 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     duration_s = a.duration or WALK_SETTINGS.get(a.scenario, (OTHER_WALK_DURATION_S, {}))[0]
     overrides = parse_overrides(a.set)
     res = split(run_walk(a.scenario, a.seed, duration_s, overrides))
+    drift = "no distance walked" if res["drift_2d_pct"] is None else f"{res['drift_2d_pct']:.2f} %"
     print(f"{a.scenario}:{a.seed}: {res['gt_distance_m']:.1f} m, final horizontal error "
-          f"{res['final_horizontal_error_m']:.3f} m ({res['drift_2d_pct']:.2f} %), yaw error {res['final_yaw_error_deg']:+.3f} deg")
+          f"{res['final_horizontal_error_m']:.3f} m ({drift}), yaw error {res['final_yaw_error_deg']:+.3f} deg")
     print(f"{'part':>9} {'frames':>7} {'yaw gain deg':>12} {'lateral at end m':>16} {'keyframes':>9} {'revisits':>8}")
     for name, r in res["parts"].items():
         print(f"{name:>9} {r['frames_share'] * 100:6.0f}% {r['yaw_error_gain_deg']:+12.3f} "
