@@ -63,10 +63,14 @@ class OdometryConfig:
     #: drift, but no change on 40 fresh walks (better on 19, worse on 21; services/odometry/README.md).
     #: Needs self_calibrate = false (a carried point keeps its old ray).
     carry_points: bool = False
-    #: Each track's chained flow is refined against the keyframe's image (flow.py, _track). Off:
-    #: it removes a slow walk's bias in the unit scene (test_odometry_tracks.py) but made no
-    #: difference on the simulated walks at walking speed (tuning mean 0.75 -> 0.80 % alone,
-    #: 0.48 -> 0.56 % with carry_points) for +2 ms per frame.
+    #: Each track's chained flow is refined against the keyframe's image (flow.py, _track). It
+    #: removes a slow walk's bias in the unit scene (test_odometry_tracks.py) and the chained
+    #: flow's drift while the walker stands and looks around: on fresh stops walks the heading
+    #: error gained per stand fell ~5x (e.g. 113 -> 24 mdeg RMS; services/odometry/README.md,
+    #: "The stands' heading error is the chained flow's drift", 2026-12-23). Off: at walking speed
+    #: it costs (4 fresh walks +0.12 % drift, 3 worse; the stops walks' walking segments worse on
+    #: each; tuning mean 0.75 -> 0.80 % when it was built), for +2 ms per frame. Next: refine only
+    #: while the camera is near where the keyframe was made.
     keyframe_tracking: bool = False
     #: A flow step that turns far off the gyro (flow.py, GYRO_GATE_DEG) is a lock on a moving
     #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
@@ -124,7 +128,9 @@ class OdometryConfig:
     #: (report walk stops 0 1.37 -> 0.53 % drift, stops 15 1.65 -> 0.40 %) but 6 fresh stops
     #: walks did not (19-24: +0.23, -0.77, +0.01, +0.15, +0.60, -0.07 %); 10 stops walks -0.17
     #: +- 0.19 % (5 better). At walking speed it never acts (services/odometry/README.md, "A
-    #: stand's keyframes taken again").
+    #: stand's keyframes taken again"). On 8 more fresh stops walks (25-32, 2026-12-23) the
+    #: stands' error fell on 6 of 8 (-17 +- 7 mdeg; the test set down before the runs asked 7):
+    #: a stand's error is mostly the chained flow's drift inside a keyframe (keyframe_tracking).
     revisit_keyframes: bool = False
     #: The colour camera's intrinsics estimated online from the keyframe pairs (selfcal.py):
     #: the reported calibration is the prior, the estimate moves at most 2 % from it. On since
