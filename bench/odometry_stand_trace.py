@@ -25,43 +25,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from odometry import parse_overrides, parse_sim_params, run_odometers  # noqa: E402  (bench/odometry.py)
-from odometry_stands import OTHER_WALK_DURATION_S, STANDING_MAX_SPEED_MPS, WALK_SETTINGS  # noqa: E402
+from odometry import parse_overrides, parse_sim_params  # noqa: E402  (bench/odometry.py)
+from odometry_stands import (OTHER_WALK_DURATION_S, WALK_SETTINGS, head_yaw_rad, run_walk, segments_of,  # noqa: E402
+                             standing, yaw_error_rad)
 
 #: --stand prints one frame in this many (every 0.2 s at 30 Hz).
 STAND_PRINT_EVERY = 6
-
-
-def yaw_error_mdeg(T: np.ndarray, G: np.ndarray) -> np.ndarray:
-    """Heading (yaw) error per frame of the poses ``T`` against the truth ``G`` (n x 4 x 4), the
-    start aligned (the simulator's world is z up)."""
-    Ta = (G[0] @ np.linalg.inv(T[0])) @ T
-    E = Ta[:, :3, :3] @ np.transpose(G[:, :3, :3], (0, 2, 1))
-    return np.degrees(np.arctan2(E[:, 1, 0], E[:, 0, 0])) * 1e3
-
-
-def trace(scenario: str, seed: int, duration_s: float, overrides: dict, sim: dict) -> dict:
-    import cv2
-
-    from services.odometry.config import OdometryConfig
-    from services.odometry.inputs import SimulatedWalk
-
-    cv2.setNumThreads(1)
-    src = SimulatedWalk(scenario, seed, duration_s, **{**WALK_SETTINGS.get(scenario, (None, {}))[1], **sim})
-    chain, kf, rv = [], [], []
-
-    def record(odos: dict) -> None:
-        flow = odos["auto"].flow
-        chain.append(flow.T_w_prev.copy())
-        kf.append(flow.keyframes)
-        rv.append(flow.revisits)
-
-    ran = run_odometers(src, OdometryConfig(**overrides), ("auto",), record)
-    if ran["crashed"]:
-        raise RuntimeError(f"{scenario}:{seed}: the odometry crashed at {ran['crashed']['auto']}")
-    return {"T": np.array(ran["poses"]["auto"]), "G": np.array(ran["truths"]), "t_s": np.array(ran["stamps_s"]),
-            "dist_m": np.array(ran["distances_m"]), "chain": np.array(chain), "keyframes": np.array(kf),
-            "revisits": np.array(rv)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,18 +43,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stand", nargs=2, type=float, metavar=("FROM_S", "TO_S"), help="print this span frame by frame")
     a = p.parse_args(argv)
     duration_s = a.duration or WALK_SETTINGS.get(a.scenario, (OTHER_WALK_DURATION_S, {}))[0]
-    r = trace(a.scenario, a.seed, duration_s, parse_overrides(a.set), parse_sim_params(a.sim))
+    r = run_walk(a.scenario, a.seed, duration_s, parse_overrides(a.set), parse_sim_params(a.sim))
     t = r["t_s"] - r["t_s"][0]
-    y_out, y_chain = yaw_error_mdeg(r["T"], r["G"]), yaw_error_mdeg(r["chain"], r["G"])
-    fwd = r["G"][:, :3, 2]
-    head_deg = np.degrees(np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0])))
-    pitch_deg = np.degrees(np.arcsin(np.clip(fwd[:, 2], -1.0, 1.0)))
-    stand = np.gradient(r["dist_m"], r["t_s"]) < STANDING_MAX_SPEED_MPS
+    y_out, y_chain = (np.degrees(yaw_error_rad(T, r["G"])) * 1e3 for T in (r["T"], r["chain"]))
+    head_deg = np.degrees(head_yaw_rad(r["G"]))
+    pitch_deg = np.degrees(np.arcsin(np.clip(r["G"][:, 2, 2], -1.0, 1.0)))  # the optical axis's rise
+    stand = standing(r["dist_m"], r["t_s"])
     kf, rv = r["keyframes"], r["revisits"]
     print(f"{a.scenario}:{a.seed}, {duration_s:.0f} s; heading error gained per segment (mdeg)")
-    for sg in np.split(np.arange(len(t)), np.flatnonzero(np.diff(stand.astype(int))) + 1):
-        if len(sg) < 2:
-            continue
+    for sg in segments_of(stand):
         i, j = sg[0], sg[-1]
         jumps = " ".join(f"{y_chain[k] - y_chain[k - 1]:+.0f}" for k in sg[1:][np.diff(rv[sg]) > 0])
         print(f"  {'stand' if stand[i] else 'walk '} {t[i]:6.1f}-{t[j]:6.1f} s  output {y_out[j] - y_out[i]:+5.0f}  "

@@ -36,8 +36,10 @@ WALK_SETTINGS = {name: (duration_s, params) for name, duration_s, params in WALK
 OTHER_WALK_DURATION_S = 48.0
 
 
-def run_walk(scenario: str, seed: int, duration_s: float, overrides: dict | None = None) -> dict:
-    """The automatic odometry over the walk (``bench/odometry.py``'s loop), with its flow's
+def run_walk(scenario: str, seed: int, duration_s: float, overrides: dict | None = None,
+             sim: dict | None = None) -> dict:
+    """The automatic odometry over the walk (``bench/odometry.py``'s loop; ``sim``: simulator
+    parameters over the walk's own), with its flow's own chain of poses (``T_w_prev``) and its
     keyframe and revisit counts after each frame."""
     import cv2
 
@@ -45,18 +47,49 @@ def run_walk(scenario: str, seed: int, duration_s: float, overrides: dict | None
     from services.odometry.inputs import SimulatedWalk
 
     cv2.setNumThreads(1)
-    src = SimulatedWalk(scenario, seed, duration_s, **WALK_SETTINGS.get(scenario, (None, {}))[1])
-    kf, rv = [], []
+    src = SimulatedWalk(scenario, seed, duration_s, **{**WALK_SETTINGS.get(scenario, (None, {}))[1], **(sim or {})})
+    chain, kf, rv = [], [], []
 
-    def counts(odos: dict) -> None:
-        kf.append(odos["auto"].flow.keyframes)
-        rv.append(odos["auto"].flow.revisits)
+    def record(odos: dict) -> None:
+        flow = odos["auto"].flow
+        chain.append(flow.T_w_prev.copy())
+        kf.append(flow.keyframes)
+        rv.append(flow.revisits)
 
-    ran = run_odometers(src, OdometryConfig(**(overrides or {})), ("auto",), counts)
+    ran = run_odometers(src, OdometryConfig(**(overrides or {})), ("auto",), record)
     if ran["crashed"]:
         raise RuntimeError(f"{scenario}:{seed}: the odometry crashed at {ran['crashed']['auto']}")
     return {"T": np.array(ran["poses"]["auto"]), "G": np.array(ran["truths"]), "t_s": np.array(ran["stamps_s"]),
-            "dist_m": np.array(ran["distances_m"]), "keyframes": np.array(kf), "revisits": np.array(rv)}
+            "dist_m": np.array(ran["distances_m"]), "chain": np.array(chain), "keyframes": np.array(kf),
+            "revisits": np.array(rv)}
+
+
+def yaw_error_rad(T: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """Heading (yaw) error per frame of the poses ``T`` against the truth ``G`` (n x 4 x 4), the
+    start aligned (the simulator's world is z up)."""
+    from services.odometry import pose as se3
+
+    Ta = (G[0] @ se3.inv(T[0])) @ T
+    E = Ta[:, :3, :3] @ np.transpose(G[:, :3, :3], (0, 2, 1))
+    return np.arctan2(E[:, 1, 0], E[:, 0, 0])
+
+
+def head_yaw_rad(G: np.ndarray) -> np.ndarray:
+    """The truth's heading per frame (unwrapped): the optical axis's direction in the z-up world."""
+    fwd = G[:, :3, 2]
+    return np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0]))
+
+
+def standing(dist_m: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """Frames where the walker stands (the truth's distance grows slower than STANDING_MAX_SPEED_MPS)."""
+    return np.gradient(dist_m, t_s) < STANDING_MAX_SPEED_MPS
+
+
+def segments_of(stand: np.ndarray) -> list[np.ndarray]:
+    """The frame indices of each standing or walking segment (of at least two frames)."""
+    edges = np.flatnonzero(np.diff(stand.astype(int))) + 1
+    return [sg for sg in np.split(np.arange(len(stand)), edges) if len(sg) >= 2]
+
 
 def split(run: dict) -> dict:
     """The stand / walk split of the heading error (pure: arrays in, numbers out)."""
@@ -65,13 +98,10 @@ def split(run: dict) -> dict:
     T, G, t, dist, kf = run["T"], run["G"], run["t_s"], run["dist_m"], run["keyframes"]
     rv = run.get("revisits", np.zeros(len(t), int))  # keyframes taken again (revisit_keyframes)
     Ta = (G[0] @ se3.inv(T[0])) @ T  # the start aligned
-    E = Ta[:, :3, :3] @ np.transpose(G[:, :3, :3], (0, 2, 1))
-    yaw_err = np.arctan2(E[:, 1, 0], E[:, 0, 0])  # the simulator's world is z up
+    yaw_err = yaw_error_rad(T, G)
     err = Ta[:, :3, 3] - G[:, :3, 3]
-    fwd = G[:, :3, 2]
-    head_yaw = np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0]))
-    speed = np.gradient(dist, t)
-    stand = speed < STANDING_MAX_SPEED_MPS
+    head_yaw = head_yaw_rad(G)
+    stand = standing(dist, t)
     d_yaw = np.diff(yaw_err)
     lateral = d_yaw * (dist[-1] - dist[1:])
     parts = {}
@@ -80,11 +110,8 @@ def split(run: dict) -> dict:
                        "lateral_effect_at_end_m": float(lateral[m].sum()),
                        "position_error_moved_m": float(np.linalg.norm(np.diff(err, axis=0)[m].sum(0))),
                        "keyframes": int(np.diff(kf)[m].sum()), "revisits": int(np.diff(rv)[m].sum())}
-    edges = np.flatnonzero(np.diff(stand.astype(int))) + 1
     segments = []
-    for sg in np.split(np.arange(len(t)), edges):
-        if len(sg) < 2:
-            continue
+    for sg in segments_of(stand):
         turn = np.degrees(head_yaw[sg] - head_yaw[sg[0]])
         segments.append({"kind": "stand" if stand[sg[0]] else "walk", "from_s": float(t[sg[0]] - t[0]),
                          "to_s": float(t[sg[-1]] - t[0]),

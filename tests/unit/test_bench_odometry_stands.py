@@ -55,13 +55,12 @@ def test_an_exact_estimate_gains_nothing_anywhere():
 
 
 def test_the_trace_reads_the_heading_error_whatever_the_start_pose():
-    """bench/odometry_stand_trace.py: the yaw error of an estimate in its own frame (a chain that
-    starts at the identity) against the truth, the start aligned."""
-    import odometry_stand_trace
-
+    """The yaw error (bench/odometry_stand_trace.py reads the flow's own chain with it) of an
+    estimate in its own frame (a chain that starts at the identity) against the truth, the start
+    aligned."""
     walk = _walk_stand_walk(0.01)
     chain = np.array([se3.inv(walk["T"][0]) @ T for T in walk["T"]])  # the same estimate in another frame
-    err = odometry_stand_trace.yaw_error_mdeg(chain, walk["G"])
+    err = odometry_stands.yaw_error_rad(chain, walk["G"])
     assert err[0] == pytest.approx(0.0, abs=1e-9)
-    assert err[-1] == pytest.approx(np.degrees(0.01) * 1e3, rel=1e-6)
-    np.testing.assert_allclose(err, odometry_stand_trace.yaw_error_mdeg(walk["T"], walk["G"]), atol=1e-9)
+    assert err[-1] == pytest.approx(0.01, rel=1e-6)
+    np.testing.assert_allclose(err, odometry_stands.yaw_error_rad(walk["T"], walk["G"]), atol=1e-9)
