@@ -72,6 +72,14 @@ class OdometryConfig:
     #: each; tuning mean 0.75 -> 0.80 % when it was built), for +2 ms per frame. Next: refine only
     #: while the camera is near where the keyframe was made.
     keyframe_tracking: bool = False
+    #: keyframe_tracking refines a track against its keyframe only while the previous frame is
+    #: within this distance (m) of where the keyframe was made; 0: everywhere (the option as
+    #: first measured). An LK patch matched across a change of scale errs: at 0.10 m from a
+    #: keyframe whose points lie 2-5 m away the patch has grown 2-5 %, ~0.3-0.5 px at the edge
+    #: of the 21 px window, as large as the chained flow's own error over a keyframe's ~11
+    #: frames at walking speed; a walker standing and looking round stays within a few cm.
+    #: 0.10 was set before the first run (2026-12-23) and not tuned since.
+    keyframe_tracking_within_m: float = 0.0
     #: A flow step that turns far off the gyro (flow.py, GYRO_GATE_DEG) is a lock on a moving
     #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
     #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S). On since
@@ -213,6 +221,9 @@ class OdometryConfig:
     mask_every_n: int = 3  # node: publish the dynamic mask every n frames
 
     def validate(self) -> None:
+        if self.keyframe_tracking_within_m < 0:
+            raise ConfigError(f"config [odometry].keyframe_tracking_within_m: expected >= 0 (0: everywhere), got "
+                              f"{self.keyframe_tracking_within_m}")
         if self.refused_cell_min_offset_ratio < 0:
             raise ConfigError(f"config [odometry].refused_cell_min_offset_ratio: expected >= 0, got "
                               f"{self.refused_cell_min_offset_ratio}")

@@ -863,7 +863,8 @@ class FlowOdometry:
         guess = None if R_prev_cur is None else rotate_pixels(self.tracks, R_prev_cur.T, self.intr)
         p1, good = track_forward_backward(self.prev_gray, gray, self.tracks, guess, cfg.lk_window_px, cfg.lk_levels,
                                           cfg.fb_max_px)
-        if cfg.keyframe_tracking and self.kf_gray is not None and self.kf_gray is not self.prev_gray:
+        if cfg.keyframe_tracking and self.kf_gray is not None and self.kf_gray is not self.prev_gray \
+                and self._near_keyframe():
             # each frame's flow errs by a fraction of a pixel, and chained from frame to frame the
             # errors add up (on a slow walk, flows of a fraction of a pixel are biased toward
             # whole pixels): the chained position is refined against the keyframe's own patch
@@ -872,6 +873,12 @@ class FlowOdometry:
             use = good & ok & (np.linalg.norm(q - p1, axis=1) < KEYFRAME_REFINE_GATE_PX)
             p1[use] = q[use]
         return p1, good
+
+    def _near_keyframe(self) -> bool:
+        """Whether the previous frame is near enough to where the keyframe was made for a track
+        to be refined against the keyframe's patch (config keyframe_tracking_within_m)."""
+        within_m = self.cfg.keyframe_tracking_within_m
+        return within_m <= 0 or float(np.linalg.norm(self.T_kf_prev[:3, 3])) < within_m
 
     def _keep(self, tracked: np.ndarray, keep: np.ndarray) -> None:
         self.tracks = tracked[keep]

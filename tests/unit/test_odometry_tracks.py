@@ -48,6 +48,43 @@ def test_slow_walk_is_not_shortened_by_chained_flow(slow_walk):
     assert t_kf < t_chained / 3
 
 
+def _stand_looking_round():
+    """90 frames of a walker standing and looking round: the head turns +-6 deg and nods +-3 deg,
+    the body sways a few mm."""
+    intr = default_intrinsics(320, 240)
+    scene = Scene(room(seed=3, front_m=30.0), intr)
+    truth = [se3.make(se3.exp_so3([math.radians(3 * math.sin(2 * math.pi * i / 45)),
+                                   math.radians(6 * math.sin(2 * math.pi * i / 60)), 0.0]),
+                      [0.003 * math.sin(i / 7), 0.0, 0.002 * math.sin(i / 11)]) for i in range(90)]
+    return intr, [scene.render(T) for T in truth], truth
+
+
+def test_keyframe_tracking_within_a_distance_refines_while_standing_and_not_beyond(slow_walk):
+    # standing, the camera never leaves its keyframe's place: the gated refinement is the
+    # ungated one, and it halves the chained flow's heading drift (measured 0.050 -> 0.023 deg)
+    intr, frames, truth = _stand_looking_round()
+    rot = {}
+    for name, cfg in (("off", OdometryConfig()),
+                      ("everywhere", OdometryConfig(keyframe_tracking=True)),
+                      ("within", OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=0.10)),
+                      ("never", OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=1e-4))):
+        fo, T = _chain(intr, frames, cfg)
+        assert fo.keyframes == 1
+        rot[name] = se3.relative_error(np.eye(4), T, np.eye(4), truth[-1])[1]
+    assert rot["within"] == rot["everywhere"] and rot["within"] < rot["off"] / 1.5
+    assert rot["never"] == rot["off"]  # nearer than any frame gets: not refined at all
+    # the slow walk goes 0.30 m from its keyframe: refined only for its first 0.10 m
+    intr, frames, truth = slow_walk
+    ends = [_chain(intr, frames, OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=w))[1]
+            for w in (0.0, 0.10, 1.0)]
+    assert not np.allclose(ends[0], ends[1]) and np.array_equal(ends[0], ends[2])
+
+
+def test_keyframe_tracking_distance_is_checked():
+    with pytest.raises(ConfigError, match="keyframe_tracking_within_m: expected >= 0"):
+        OdometryConfig(keyframe_tracking_within_m=-0.1).validate()
+
+
 def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk):
     intr, frames, truth = slow_walk
     fo = FlowOdometry(intr, OdometryConfig(carry_points=True, keyframe_tracking=True, self_calibrate=False))
