@@ -80,6 +80,17 @@ class OdometryConfig:
     #: frames at walking speed; a walker standing and looking round stays within a few cm.
     #: 0.10 was set before the first run (2026-12-23) and not tuned since.
     keyframe_tracking_within_m: float = 0.0
+    #: keyframe_tracking refines only the tracks whose keyframe patch the previous frame sees at
+    #: nearly the keyframe's scale: the point's range (its distance from the camera; a turn of
+    #: the head changes its depth off the image's centre, not its size) from the keyframe over
+    #: its range now off from 1 by less than this share; 0: every track. A patch grown by s moves its edge by
+    #: s * lk_window_px / 2 (7.5 px for the 15 px window), and flow solved for a shift alone
+    #: errs by a part of that where the texture is uneven; at 1 % that is 0.075 px, the chained
+    #: flow's own error over a few frames. Standing, every point keeps its scale; walking, a
+    #: wall passing 1 m to the side leaves it within a frame, a far facade after ~0.1 m.
+    #: 0.01 was set from this before any run (2026-12-23), after the distance gate above (0.10 m)
+    #: cost the corridors on 3 of 3 walks (their near wall's patches change scale within 0.10 m).
+    keyframe_tracking_max_scale: float = 0.0
     #: A flow step that turns far off the gyro (flow.py, GYRO_GATE_DEG) is a lock on a moving
     #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
     #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S). On since
@@ -221,6 +232,9 @@ class OdometryConfig:
     mask_every_n: int = 3  # node: publish the dynamic mask every n frames
 
     def validate(self) -> None:
+        if not 0 <= self.keyframe_tracking_max_scale < 1:
+            raise ConfigError(f"config [odometry].keyframe_tracking_max_scale: expected 0 <= share < 1 (0: every "
+                              f"track), got {self.keyframe_tracking_max_scale}")
         if self.keyframe_tracking_within_m < 0:
             raise ConfigError(f"config [odometry].keyframe_tracking_within_m: expected >= 0 (0: everywhere), got "
                               f"{self.keyframe_tracking_within_m}")

@@ -868,11 +868,30 @@ class FlowOdometry:
             # each frame's flow errs by a fraction of a pixel, and chained from frame to frame the
             # errors add up (on a slow walk, flows of a fraction of a pixel are biased toward
             # whole pixels): the chained position is refined against the keyframe's own patch
-            q, ok = track_forward_backward(self.kf_gray, gray, self.kf_uv, p1, cfg.lk_window_px,
-                                           KEYFRAME_LK_LEVELS, cfg.fb_max_px)
-            use = good & ok & (np.linalg.norm(q - p1, axis=1) < KEYFRAME_REFINE_GATE_PX)
-            p1[use] = q[use]
+            same_scale = self._patch_scale_unchanged()
+            if same_scale.any():
+                q, ok = track_forward_backward(self.kf_gray, gray, self.kf_uv[same_scale], p1[same_scale],
+                                               cfg.lk_window_px, KEYFRAME_LK_LEVELS, cfg.fb_max_px)
+                close = good[same_scale] & ok & (np.linalg.norm(q - p1[same_scale], axis=1) < KEYFRAME_REFINE_GATE_PX)
+                use = np.zeros(len(p1), bool)
+                use[same_scale] = close
+                p1[use] = q[close]
         return p1, good
+
+    def _patch_scale_unchanged(self) -> np.ndarray:
+        """Which tracks' keyframe patches are seen at nearly their keyframe's scale from the
+        previous frame (config keyframe_tracking_max_scale: the point's range then against now,
+        off by less than that share; 0: every track)."""
+        max_scale = self.cfg.keyframe_tracking_max_scale
+        if max_scale <= 0:
+            return np.ones(len(self.tracks), bool)
+        # a patch's size in the image goes as 1 / the point's range (not its depth, which a
+        # turn of the head alone changes off the image's centre)
+        T_prev_kf = se3.inv(self.T_kf_prev)
+        P_prev = self.kf_P @ T_prev_kf[:3, :3].T + T_prev_kf[:3, 3]
+        range_kf_m = np.linalg.norm(self.kf_P, axis=1)
+        range_prev_m = np.linalg.norm(P_prev, axis=1)
+        return (P_prev[:, 2] > 0) & (np.abs(range_kf_m - range_prev_m) < max_scale * range_prev_m)
 
     def _near_keyframe(self) -> bool:
         """Whether the previous frame is near enough to where the keyframe was made for a track

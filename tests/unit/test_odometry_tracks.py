@@ -67,11 +67,14 @@ def test_keyframe_tracking_within_a_distance_refines_while_standing_and_not_beyo
     for name, cfg in (("off", OdometryConfig()),
                       ("everywhere", OdometryConfig(keyframe_tracking=True)),
                       ("within", OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=0.10)),
+                      ("same scale", OdometryConfig(keyframe_tracking=True, keyframe_tracking_max_scale=0.01)),
                       ("never", OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=1e-4))):
         fo, T = _chain(intr, frames, cfg)
         assert fo.keyframes == 1
         rot[name] = se3.relative_error(np.eye(4), T, np.eye(4), truth[-1])[1]
-    assert rot["within"] == rot["everywhere"] and rot["within"] < rot["off"] / 1.5
+    # (the head's turns change the points' depth off the image's centre, not their range: every
+    # patch keeps its scale)
+    assert rot["within"] == rot["everywhere"] == rot["same scale"] and rot["within"] < rot["off"] / 1.5
     assert rot["never"] == rot["off"]  # nearer than any frame gets: not refined at all
     # the slow walk goes 0.30 m from its keyframe: refined only for its first 0.10 m
     intr, frames, truth = slow_walk
@@ -80,9 +83,24 @@ def test_keyframe_tracking_within_a_distance_refines_while_standing_and_not_beyo
     assert not np.allclose(ends[0], ends[1]) and np.array_equal(ends[0], ends[2])
 
 
+def test_keyframe_tracking_refines_only_the_patches_seen_at_their_keyframe_scale(slow_walk):
+    intr, frames, truth = slow_walk
+    fo, _ = _chain(intr, frames[:12], OdometryConfig(keyframe_tracking=True, keyframe_tracking_max_scale=0.01))
+    # 11 frames on, 5.5 cm from the keyframe: the near points' patches have grown past 1 %, the far ones not
+    r_kf = np.linalg.norm(fo.kf_P, axis=1)
+    T_prev_kf = se3.inv(fo.T_kf_prev)
+    r_prev = np.linalg.norm(fo.kf_P @ T_prev_kf[:3, :3].T + T_prev_kf[:3, 3], axis=1)
+    same = fo._patch_scale_unchanged()
+    assert np.array_equal(same, np.abs(r_kf / r_prev - 1) < 0.01)
+    assert 0 < same.sum() < len(same)
+    assert r_kf[~same].max() < np.median(r_kf[same])  # those left out are near
+
+
 def test_keyframe_tracking_distance_is_checked():
     with pytest.raises(ConfigError, match="keyframe_tracking_within_m: expected >= 0"):
         OdometryConfig(keyframe_tracking_within_m=-0.1).validate()
+    with pytest.raises(ConfigError, match="keyframe_tracking_max_scale: expected 0 <= share < 1"):
+        OdometryConfig(keyframe_tracking_max_scale=1.5).validate()
 
 
 def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk):
