@@ -91,6 +91,12 @@ class OdometryConfig:
     #: 0.01 was set from this before any run (2026-12-23), after the distance gate above (0.10 m)
     #: cost the corridors on 3 of 3 walks (their near wall's patches change scale within 0.10 m).
     keyframe_tracking_max_scale: float = 0.0
+    #: keyframe_tracking refines only while the camera has moved slower than this (m/s, its
+    #: distance from the keyframe over the time since it was made); 0: at any speed. A walker
+    #: standing and looking round sways a few cm/s; the slowest walking is ~0.5 m/s (1.1 in the
+    #: simulator). Set to 0.3 between them (2026-12-23, before any run) after both gates above
+    #: cost the corridors at walking speed: the refinement is what a stand needs, not a walk.
+    keyframe_tracking_max_speed_mps: float = 0.0
     #: A flow step that turns far off the gyro (flow.py, GYRO_GATE_DEG) is a lock on a moving
     #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
     #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S). On since
@@ -232,6 +238,9 @@ class OdometryConfig:
     mask_every_n: int = 3  # node: publish the dynamic mask every n frames
 
     def validate(self) -> None:
+        if self.keyframe_tracking_max_speed_mps < 0:
+            raise ConfigError(f"config [odometry].keyframe_tracking_max_speed_mps: expected >= 0 (0: any speed), got "
+                              f"{self.keyframe_tracking_max_speed_mps}")
         if not 0 <= self.keyframe_tracking_max_scale < 1:
             raise ConfigError(f"config [odometry].keyframe_tracking_max_scale: expected 0 <= share < 1 (0: every "
                               f"track), got {self.keyframe_tracking_max_scale}")

@@ -894,10 +894,17 @@ class FlowOdometry:
         return (P_prev[:, 2] > 0) & (np.abs(range_kf_m - range_prev_m) < max_scale * range_prev_m)
 
     def _near_keyframe(self) -> bool:
-        """Whether the previous frame is near enough to where the keyframe was made for a track
-        to be refined against the keyframe's patch (config keyframe_tracking_within_m)."""
-        within_m = self.cfg.keyframe_tracking_within_m
-        return within_m <= 0 or float(np.linalg.norm(self.T_kf_prev[:3, 3])) < within_m
+        """Whether the previous frame is near enough to where the keyframe was made, or the camera
+        slow enough since, for a track to be refined against the keyframe's patch (config
+        keyframe_tracking_within_m, keyframe_tracking_max_speed_mps)."""
+        within_m, max_speed_mps = self.cfg.keyframe_tracking_within_m, self.cfg.keyframe_tracking_max_speed_mps
+        moved_m = float(np.linalg.norm(self.T_kf_prev[:3, 3]))
+        if within_m > 0 and moved_m >= within_m:
+            return False
+        if max_speed_mps > 0:
+            since_kf_s = (self.prev_stamp_ns - self.kf_stamp_ns) * 1e-9
+            return since_kf_s > 0 and moved_m < max_speed_mps * since_kf_s
+        return True
 
     def _keep(self, tracked: np.ndarray, keep: np.ndarray) -> None:
         self.tracks = tracked[keep]

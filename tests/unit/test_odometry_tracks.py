@@ -68,19 +68,27 @@ def test_keyframe_tracking_within_a_distance_refines_while_standing_and_not_beyo
                       ("everywhere", OdometryConfig(keyframe_tracking=True)),
                       ("within", OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=0.10)),
                       ("same scale", OdometryConfig(keyframe_tracking=True, keyframe_tracking_max_scale=0.01)),
+                      ("slow", OdometryConfig(keyframe_tracking=True, keyframe_tracking_max_speed_mps=0.3)),
                       ("never", OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=1e-4))):
         fo, T = _chain(intr, frames, cfg)
         assert fo.keyframes == 1
         rot[name] = se3.relative_error(np.eye(4), T, np.eye(4), truth[-1])[1]
     # (the head's turns change the points' depth off the image's centre, not their range: every
     # patch keeps its scale)
-    assert rot["within"] == rot["everywhere"] == rot["same scale"] and rot["within"] < rot["off"] / 1.5
+    assert rot["within"] == rot["everywhere"] == rot["same scale"] == rot["slow"]
+    assert rot["within"] < rot["off"] / 1.5
     assert rot["never"] == rot["off"]  # nearer than any frame gets: not refined at all
     # the slow walk goes 0.30 m from its keyframe: refined only for its first 0.10 m
     intr, frames, truth = slow_walk
     ends = [_chain(intr, frames, OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=w))[1]
             for w in (0.0, 0.10, 1.0)]
     assert not np.allclose(ends[0], ends[1]) and np.array_equal(ends[0], ends[2])
+    # ... at 0.15 m/s: refined below 0.3 m/s, not below 0.1
+    by_speed = [_chain(intr, frames, OdometryConfig(keyframe_tracking=True, keyframe_tracking_max_speed_mps=v))[1]
+                for v in (0.3, 0.1)]
+    assert np.array_equal(by_speed[0], ends[0])
+    off = _chain(intr, frames, OdometryConfig())[1]
+    assert np.array_equal(by_speed[1], off)
 
 
 def test_keyframe_tracking_refines_only_the_patches_seen_at_their_keyframe_scale(slow_walk):
@@ -101,6 +109,8 @@ def test_keyframe_tracking_distance_is_checked():
         OdometryConfig(keyframe_tracking_within_m=-0.1).validate()
     with pytest.raises(ConfigError, match="keyframe_tracking_max_scale: expected 0 <= share < 1"):
         OdometryConfig(keyframe_tracking_max_scale=1.5).validate()
+    with pytest.raises(ConfigError, match="keyframe_tracking_max_speed_mps: expected >= 0"):
+        OdometryConfig(keyframe_tracking_max_speed_mps=-1.0).validate()
 
 
 def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk):
