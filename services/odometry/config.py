@@ -77,8 +77,8 @@ class OdometryConfig:
     #: keyframe_tracking refines a track against its keyframe only while the previous frame is
     #: within this distance (m) of where the keyframe was made; 0: everywhere (the option as
     #: first measured). An LK patch matched across a change of scale errs: at 0.10 m from a
-    #: keyframe whose points lie 2-5 m away the patch has grown 2-5 %, ~0.3-0.5 px at the edge
-    #: of the 21 px window, as large as the chained flow's own error over a keyframe's ~11
+    #: keyframe whose points lie 2-5 m away the patch has grown 2-5 %, ~0.15-0.4 px at the edge
+    #: of the 15 px window (lk_window_px), as large as the chained flow's own error over a keyframe's ~11
     #: frames at walking speed; a walker standing and looking round stays within a few cm.
     #: 0.10 was set before the first run (2026-12-23) and not tuned since. Off: stops 33 / 34
     #: stands 125 -> 41 / 157 -> 34 mdeg, but 8 fresh walks +0.020 +- 0.045 % (corridors worse).

@@ -104,7 +104,7 @@ def test_keyframe_tracking_refines_only_the_patches_seen_at_their_keyframe_scale
     assert r_kf[~same].max() < np.median(r_kf[same])  # those left out are near
 
 
-def test_keyframe_tracking_distance_is_checked():
+def test_keyframe_tracking_gates_are_checked():
     with pytest.raises(ConfigError, match="keyframe_tracking_within_m: expected >= 0"):
         OdometryConfig(keyframe_tracking_within_m=-0.1).validate()
     with pytest.raises(ConfigError, match="keyframe_tracking_max_scale: expected 0 <= share < 1"):
