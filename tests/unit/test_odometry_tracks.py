@@ -1,5 +1,6 @@
 """Method 2's tracks over many frames: flow refined against the keyframe, points carried across keyframes."""
 
+import dataclasses
 import itertools
 import math
 
@@ -13,6 +14,15 @@ from wayguide.errors import ConfigError
 from services.odometry.synth import Plane, Scene, default_intrinsics, room
 
 FRAME_NS = 33_333_333
+#: The refinement off, and on with none of its gates: what each test names, whatever the defaults.
+OFF = OdometryConfig(keyframe_tracking=False)
+
+
+def _kt(**gates) -> OdometryConfig:
+    """keyframe_tracking on with only the named gates set (each other gate 0, i.e. not applied)."""
+    base = dict(keyframe_tracking=True, keyframe_tracking_within_m=0.0, keyframe_tracking_max_scale=0.0,
+                keyframe_tracking_max_speed_mps=0.0)
+    return OdometryConfig(**{**base, **gates})
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +51,7 @@ def test_slow_walk_is_not_shortened_by_chained_flow(slow_walk):
     intr, frames, truth = slow_walk
     errs = {}
     for kt in (False, True):
-        _, T = _chain(intr, frames, OdometryConfig(keyframe_tracking=kt))
+        _, T = _chain(intr, frames, _kt() if kt else OFF)
         errs[kt] = se3.relative_error(np.eye(4), T, np.eye(4), truth[-1])
     (t_chained, _), (t_kf, r_kf) = errs[False], errs[True]
     assert t_kf < 0.01 and r_kf < 0.1  # under 1 cm of 0.30 m
@@ -64,12 +74,12 @@ def test_keyframe_tracking_within_a_distance_refines_while_standing_and_not_beyo
     # ungated one, and it halves the chained flow's heading drift (measured 0.050 -> 0.023 deg)
     intr, frames, truth = _stand_looking_round()
     rot = {}
-    for name, cfg in (("off", OdometryConfig()),
-                      ("everywhere", OdometryConfig(keyframe_tracking=True)),
-                      ("within", OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=0.10)),
-                      ("same scale", OdometryConfig(keyframe_tracking=True, keyframe_tracking_max_scale=0.01)),
-                      ("slow", OdometryConfig(keyframe_tracking=True, keyframe_tracking_max_speed_mps=0.3)),
-                      ("never", OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=1e-4))):
+    for name, cfg in (("off", OFF),
+                      ("everywhere", _kt()),
+                      ("within", _kt(keyframe_tracking_within_m=0.10)),
+                      ("same scale", _kt(keyframe_tracking_max_scale=0.01)),
+                      ("slow", _kt(keyframe_tracking_max_speed_mps=0.3)),
+                      ("never", _kt(keyframe_tracking_within_m=1e-4))):
         fo, T = _chain(intr, frames, cfg)
         assert fo.keyframes == 1
         rot[name] = se3.relative_error(np.eye(4), T, np.eye(4), truth[-1])[1]
@@ -80,20 +90,20 @@ def test_keyframe_tracking_within_a_distance_refines_while_standing_and_not_beyo
     assert rot["never"] == rot["off"]  # nearer than any frame gets: not refined at all
     # the slow walk goes 0.30 m from its keyframe: refined only for its first 0.10 m
     intr, frames, truth = slow_walk
-    ends = [_chain(intr, frames, OdometryConfig(keyframe_tracking=True, keyframe_tracking_within_m=w))[1]
+    ends = [_chain(intr, frames, _kt(keyframe_tracking_within_m=w))[1]
             for w in (0.0, 0.10, 1.0)]
     assert not np.allclose(ends[0], ends[1]) and np.array_equal(ends[0], ends[2])
     # ... at 0.15 m/s: refined below 0.3 m/s, not below 0.1
-    by_speed = [_chain(intr, frames, OdometryConfig(keyframe_tracking=True, keyframe_tracking_max_speed_mps=v))[1]
+    by_speed = [_chain(intr, frames, _kt(keyframe_tracking_max_speed_mps=v))[1]
                 for v in (0.3, 0.1)]
     assert np.array_equal(by_speed[0], ends[0])
-    off = _chain(intr, frames, OdometryConfig())[1]
+    off = _chain(intr, frames, OFF)[1]
     assert np.array_equal(by_speed[1], off)
 
 
 def test_keyframe_tracking_refines_only_the_patches_seen_at_their_keyframe_scale(slow_walk):
     intr, frames, truth = slow_walk
-    fo, _ = _chain(intr, frames[:12], OdometryConfig(keyframe_tracking=True, keyframe_tracking_max_scale=0.01))
+    fo, _ = _chain(intr, frames[:12], _kt(keyframe_tracking_max_scale=0.01))
     # 11 frames on, 5.5 cm from the keyframe: the near points' patches have grown past 1 %, the far ones not
     r_kf = np.linalg.norm(fo.kf_P, axis=1)
     T_prev_kf = se3.inv(fo.T_kf_prev)
@@ -115,7 +125,7 @@ def test_keyframe_tracking_gates_are_checked():
 
 def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk):
     intr, frames, truth = slow_walk
-    fo = FlowOdometry(intr, OdometryConfig(carry_points=True, keyframe_tracking=True, self_calibrate=False))
+    fo = FlowOdometry(intr, dataclasses.replace(_kt(), carry_points=True, self_calibrate=False))
     for i in range(10):
         c, d = frames[i]
         assert fo.step(c, d, i * FRAME_NS).ok
