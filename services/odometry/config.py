@@ -68,12 +68,16 @@ class OdometryConfig:
     #: flow's drift while the walker stands and looks around: on fresh stops walks the heading
     #: error gained per stand fell ~5x (e.g. 113 -> 24 mdeg RMS; services/odometry/README.md,
     #: "The stands' heading error is the chained flow's drift", 2026-12-23). Off: at walking speed
-    #: it costs (4 fresh walks +0.12 % drift, 3 worse; the stops walks' walking segments worse on
-    #: each; tuning mean 0.75 -> 0.80 % when it was built), for +2 ms per frame. Three gates
+    #: it costs, ungated (4 fresh walks +0.12 % drift, 3 worse; the stops walks' walking segments
+    #: worse on each; tuning mean 0.75 -> 0.80 % when it was built), for +2 ms per frame. Three gates
     #: below (2026-12-23, each off): each kept the stands' gain (12 of 12 stops walks lower)
     #: and changed 8 fresh walks at walking speed by +0.02 +- 0.05 %, within their spread, which
     #: failed the test set down before their runs ("no worse"; README, "The gates built as options").
-    keyframe_tracking: bool = False
+    #: On since 2026-12-23 with the speed and scale gates together (below), after a test set down
+    #: before its runs: stops 43 / 44 stands 94 -> 29 / 113 -> 28 mdeg RMS; 24 fresh walks at
+    #: walking speed (corridor and turns 33-38, street and crowd 61-66) -0.016 +- 0.034 % mean
+    #: final drift, 14 better, one over 1 % either way (street 63 1.35 -> 1.05 %).
+    keyframe_tracking: bool = True
     #: keyframe_tracking refines a track against its keyframe only while the previous frame is
     #: within this distance (m) of where the keyframe was made; 0: everywhere (the option as
     #: first measured). An LK patch matched across a change of scale errs: at 0.10 m from a
@@ -93,16 +97,19 @@ class OdometryConfig:
     #: wall passing 1 m to the side leaves it within a frame, a far facade after ~0.1 m.
     #: 0.01 was set from this before any run (2026-12-23), after the distance gate above (0.10 m)
     #: cost the corridors on 3 of 3 walks (their near wall's patches change scale within 0.10 m).
-    #: Off: stops 35-38 stands lower 4 of 4 (e.g. 280 -> 49 mdeg), 8 fresh walks +0.015 +- 0.056 %.
-    keyframe_tracking_max_scale: float = 0.0
+    #: Alone: stops 35-38 stands lower 4 of 4 (e.g. 280 -> 49 mdeg), 8 fresh walks +0.015 +- 0.056 %.
+    #: On since 2026-12-23 with the speed gate (keyframe_tracking's comment has the test).
+    keyframe_tracking_max_scale: float = 0.01
     #: keyframe_tracking refines only while the camera has moved slower than this (m/s, its
     #: distance from the keyframe over the time since it was made); 0: at any speed. A walker
     #: standing and looking round sways a few cm/s; the slowest walking is ~0.5 m/s (1.1 in the
     #: simulator). Set to 0.3 between them (2026-12-23, before any run) after both gates above
     #: cost the corridors at walking speed: the refinement is what a stand needs, not a walk.
     #: Off: stops 39-42 stands lower 4 of 4 (e.g. 127 -> 24 mdeg), final drift -0.11 +- 0.15 %;
-    #: 8 fresh walks +0.022 +- 0.057 % (it acts there only at the start and the kerbs).
-    keyframe_tracking_max_speed_mps: float = 0.0
+    #: 8 fresh walks +0.022 +- 0.057 % (it acts there only at the start and the kerbs). Alone on
+    #: 23 more fresh walks: mean +0.002 +- 0.028 %, but corridor 30 0.96 -> 1.19 %, so not alone:
+    #: on since 2026-12-23 with the scale gate (keyframe_tracking's comment has the test).
+    keyframe_tracking_max_speed_mps: float = 0.3
     #: A flow step that turns far off the gyro (flow.py, GYRO_GATE_DEG) is a lock on a moving
     #: body: the second consensus of the tracks is taken if it turns with the gyro, else none,
     #: and the whole-frame fit is not trusted for a while (fusion.py, MOVING_BODY_HOLD_S). On since
