@@ -67,10 +67,10 @@ class OdometryConfig:
     #: removes a slow walk's bias in the unit scene (test_odometry_tracks.py) and the chained
     #: flow's drift while the walker stands and looks around: on fresh stops walks the heading
     #: error gained per stand fell ~5x (e.g. 113 -> 24 mdeg RMS; services/odometry/README.md,
-    #: "The stands' heading error is the chained flow's drift", 2026-12-23). Off: at walking speed
-    #: it costs, ungated (4 fresh walks +0.12 % drift, 3 worse; the stops walks' walking segments
+    #: "The stands' heading error is the chained flow's drift", 2026-12-23). Ungated, at walking
+    #: speed it costs (4 fresh walks +0.12 % drift, 3 worse; the stops walks' walking segments
     #: worse on each; tuning mean 0.75 -> 0.80 % when it was built), for +2 ms per frame. Three gates
-    #: below (2026-12-23, each off): each kept the stands' gain (12 of 12 stops walks lower)
+    #: below (2026-12-23), each tested alone first: each kept the stands' gain (12 of 12 stops walks lower)
     #: and changed 8 fresh walks at walking speed by +0.02 +- 0.05 %, within their spread, which
     #: failed the test set down before their runs ("no worse"; README, "The gates built as options").
     #: On since 2026-12-23 with the speed and scale gates together (below), after a test set down
@@ -105,7 +105,7 @@ class OdometryConfig:
     #: standing and looking round sways a few cm/s; the slowest walking is ~0.5 m/s (1.1 in the
     #: simulator). Set to 0.3 between them (2026-12-23, before any run) after both gates above
     #: cost the corridors at walking speed: the refinement is what a stand needs, not a walk.
-    #: Off: stops 39-42 stands lower 4 of 4 (e.g. 127 -> 24 mdeg), final drift -0.11 +- 0.15 %;
+    #: Alone: stops 39-42 stands lower 4 of 4 (e.g. 127 -> 24 mdeg), final drift -0.11 +- 0.15 %;
     #: 8 fresh walks +0.022 +- 0.057 % (it acts there only at the start and the kerbs). Alone on
     #: 23 more fresh walks: mean +0.002 +- 0.028 %, but corridor 30 0.96 -> 1.19 %, so not alone:
     #: on since 2026-12-23 with the scale gate (keyframe_tracking's comment has the test).

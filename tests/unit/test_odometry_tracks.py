@@ -1,6 +1,5 @@
 """Method 2's tracks over many frames: flow refined against the keyframe, points carried across keyframes."""
 
-import dataclasses
 import itertools
 import math
 
@@ -18,11 +17,12 @@ FRAME_NS = 33_333_333
 OFF = OdometryConfig(keyframe_tracking=False)
 
 
-def _kt(**gates) -> OdometryConfig:
-    """keyframe_tracking on with only the named gates set (each other gate 0, i.e. not applied)."""
+def _kt(**fields) -> OdometryConfig:
+    """keyframe_tracking on with only the named gates set (each other gate 0, i.e. not applied), and
+    any other fields as given."""
     base = dict(keyframe_tracking=True, keyframe_tracking_within_m=0.0, keyframe_tracking_max_scale=0.0,
                 keyframe_tracking_max_speed_mps=0.0)
-    return OdometryConfig(**{**base, **gates})
+    return OdometryConfig(**{**base, **fields})
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +125,7 @@ def test_keyframe_tracking_gates_are_checked():
 
 def test_carried_points_are_fused_and_a_point_that_moved_starts_again(slow_walk):
     intr, frames, truth = slow_walk
-    fo = FlowOdometry(intr, dataclasses.replace(_kt(), carry_points=True, self_calibrate=False))
+    fo = FlowOdometry(intr, _kt(carry_points=True, self_calibrate=False))
     for i in range(10):
         c, d = frames[i]
         assert fo.step(c, d, i * FRAME_NS).ok
